@@ -1,0 +1,56 @@
+"""Explicit forces of the fractional step, one function per effect.
+
+Each effect maps (model, params, state, pairs at r^n, dt) to an acceleration (N, d) of the fluid
+particles.  ``EFFECTS`` is the registry a scene's effect list is looked up in; the step sums
+exactly the listed ones, so an effect a scene does not ask for is not in the traced step.
+"""
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from . import operators as op
+
+
+def gravity(model, params, state, pairs, dt):
+    """Body force F = g in eq. 2."""
+    return jnp.broadcast_to(params["gravity"], state.velocity.shape)
+
+
+def viscosity(model, params, state, pairs, dt):
+    """nu <lap u>_i with the standard Laplacian model (eq. 5); walls and dummies (u = 0) give
+    no-slip."""
+    a = op.laplacian_coefficients("lambda", pairs, model.kernel, model.re_lap, model.lc_lap,
+                                  pairs.valid)
+    return params["viscosity"] * op.laplacian(state.velocity, a, pairs)
+
+
+def anticlustering(model, params, state, pairs, dt):
+    """Anti-clustering artificial viscosity, eqs. 17-18.
+
+    For an approaching pair (v_n = u_ij . r_ij / r < 0) closer than ratio * l0,
+    v_sig = (2 c_s - beta v_n)/2 * (l0/r)^4 (eq. 18) and the pair damping rate is
+    g = alpha v_sig |dw/dr| / n0 (eq. 17).  Integrated exactly over dt for the pair
+    (v_n -> v_n exp(-2 g dt)), so the velocity change of i is
+    sum_j (1 - exp(-2 g dt))/2 * v_n * r_ij/r: equal and opposite for the pair (momentum
+    conserved), never reversing an approach, and eq. 17 in the limit dt -> 0.
+    """
+    l0 = model.spacing
+    uij = op.gather(state.velocity, pairs) - state.velocity[:, None, :]
+    e = pairs.rij / pairs.r[..., None]
+    vn = jnp.sum(uij * e, axis=-1)
+    on = pairs.valid & (vn < 0) & (pairs.r < model.ac_distance_ratio * l0)
+    vsig = 0.5 * (2.0 * params["sound_speed"] - params["beta"] * vn) * (l0 / pairs.r) ** 4
+    g = params["alpha"] * vsig * jnp.abs(model.kernel.dw(pairs.r, model.re_n)) / model.lc_n.n0
+    phi = jnp.where(on, -0.5 * jnp.expm1(-2.0 * jnp.where(on, g, 0.0) * dt), 0.0)
+    dv = jnp.sum((phi * vn)[..., None] * e, axis=1)
+    return dv / dt
+
+
+EFFECTS = {
+    "gravity": gravity,
+    "viscosity": viscosity,
+    "anticlustering": anticlustering,
+}
+# Effects that change the geometry of the scene rather than add a force; declared by scenes,
+# realised by their builders (wall/dummy particles) -- listed so configs can name them.
+STRUCTURAL = ("walls",)

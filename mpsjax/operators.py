@@ -1,0 +1,185 @@
+"""MPS particle-interaction models: number density, gradients and Laplacians (paper sec. 2-3).
+
+Every operator works on a ``Pairs`` object: for each particle i and each slot k of its neighbour
+list, the vector r_ij = r_j - r_i to neighbour j = idx[i, k], its length, and a validity mask.
+Sums run over valid slots; inactive particles and padding slots never contribute.
+"""
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .kernels import Kernel
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Pairs:
+    j: jax.Array      # (N, K) neighbour index (padding N)
+    rij: jax.Array    # (N, K, d) r_j - r_i
+    r: jax.Array      # (N, K) |r_ij| (large where invalid, so every kernel is 0 there)
+    valid: jax.Array  # (N, K) bool
+
+
+def pairs(position, idx, active, far) -> Pairs:
+    """Pair geometry for neighbour indices ``idx``; ``far`` is any length beyond every radius."""
+    n = position.shape[0]
+    valid = idx < n
+    jj = jnp.where(valid, idx, 0)
+    valid = valid & active[jj] & active[:, None]
+    rij = position[jj] - position[:, None, :]
+    r2 = jnp.sum(rij * rij, axis=-1)
+    # sqrt of a tiny floor: finite value and derivative for coincident particles
+    r = jnp.sqrt(jnp.maximum(r2, jnp.finfo(position.dtype).tiny))
+    r = jnp.where(valid, r, far)
+    rij = jnp.where(valid[..., None], rij, 0.0)
+    return Pairs(j=jj, rij=rij, r=r, valid=valid)
+
+
+def gather(values, p: Pairs):
+    """values[j] for every pair slot (values has leading particle axis)."""
+    return values[p.j]
+
+
+def number_density(p: Pairs, kernel: Kernel, re, mask=None):
+    """n_i = sum_{j != i} w(r_ij) (below eq. 5); ``mask`` (N, K) restricts the neighbours."""
+    w = kernel.w(p.r, re)
+    if mask is not None:
+        w = jnp.where(mask, w, 0.0)
+    return jnp.sum(w, axis=1)
+
+
+@dataclasses.dataclass(frozen=True)
+class LatticeConstants:
+    """Sums over a full support on the initial cubic lattice (spacing l0) for one kernel/radius.
+
+    n0:     sum w                                  (reference number density, below eq. 5)
+    lam:    sum w r^2 / sum w                       (lambda of eq. 5)
+    n0_div: -sum (dw/dr) r / d                      (makes (1/n0_div) Dn/Dt = -div u exact for
+                                                     linear velocity fields on the lattice)
+    n0_hl:  sum r^2 (w'' + (d-3) w'/r) / (2d)       (makes the HL Laplacian exact for quadratic
+                                                     fields on the lattice)
+    With the paper's normalisation all three are replaced by n0 (docs/method_notes.md).
+    """
+
+    n0: float
+    lam: float
+    n0_div: float
+    n0_hl: float
+
+
+def lattice_constants(kernel: Kernel, re, l0, d, normalisation="lattice") -> LatticeConstants:
+    m = int(math.ceil(re / l0)) + 1
+    pts = np.array(list(itertools.product(range(-m, m + 1), repeat=d)), float) * l0
+    r = np.linalg.norm(pts, axis=1)
+    r = r[(r > 0) & (r < re)]
+    rj = jnp.asarray(r)
+    w = np.asarray(kernel.w(rj, re))
+    dw = np.asarray(kernel.dw(rj, re))
+    d2w = np.asarray(kernel.d2w(rj, re))
+    n0 = float(w.sum())
+    lam = float((w * r**2).sum() / w.sum())
+    if normalisation == "paper":
+        return LatticeConstants(n0, lam, n0, n0)
+    if normalisation != "lattice":
+        raise ValueError(f"pressure.normalisation: unknown value {normalisation!r} (lattice | paper)")
+    n0_div = float(-(dw * r).sum() / d)
+    n0_hl = float((r**2 * (d2w + (d - 3) * dw / r)).sum() / (2 * d))
+    return LatticeConstants(n0, lam, n0_div, n0_hl)
+
+
+# --- gradients -------------------------------------------------------------------------------
+def gradient(phi, p: Pairs, kernel: Kernel, re, n0, mask, reference="self", correction=None):
+    """Pressure gradient models.
+
+    reference='self': eq. 4,  (d/n0) sum (phi_j - phi_i) r_ij w / r^2;
+    reference='min':  eq. 8,  (d/n0) sum (phi_j - phi_min,i) r_ij w / r^2, phi_min over
+                      the neighbours with w != 0 and i itself;
+    correction=C (N, d, d): eq. 12/15, C_i sum (phi_j - phi_i) r_ij w / r^2 with C_i from
+                      ``correction_matrix``; rows where C_i is unusable (C_i = 0) fall back to eq. 4.
+    ``mask`` (N, K) selects the neighbours that carry a pressure (fluid and wall particles).
+    """
+    d = p.rij.shape[-1]
+    w = jnp.where(mask, kernel.w(p.r, re), 0.0)
+    phij = gather(phi, p)
+    if reference == "min":
+        big = jnp.asarray(jnp.finfo(phi.dtype).max, phi.dtype)
+        ref = jnp.minimum(phi, jnp.min(jnp.where(w > 0, phij, big), axis=1))
+    elif reference == "self":
+        ref = phi
+    else:
+        raise ValueError(f"unknown gradient reference {reference!r}")
+    s = jnp.sum(((phij - ref[:, None]) * w / p.r**2)[..., None] * p.rij, axis=1)  # (N, d)
+    standard = (d / n0) * s
+    if correction is None:
+        return standard
+    corrected = jnp.einsum("nab,nb->na", correction, s)
+    usable = jnp.any(correction != 0, axis=(1, 2))
+    return jnp.where(usable[:, None], corrected, standard)
+
+
+def correction_matrix(p: Pairs, kernel: Kernel, re, mask, det_min):
+    """C_i = (sum_j w_ij r_ij (x) r_ij / r_ij^2)^(-1) (eq. 15 with V_j = 1/n_i folded in, so the
+    gradient of any linear field is exact).  Where det(d * M_i) < det_min, with M_i the moment
+    matrix normalised by n_i (isotropic full support: M = I/d, det(dM) = 1), the inverse is
+    ill-conditioned (free surface, isolated particles): C_i = 0 there, meaning "use eq. 4"."""
+    d = p.rij.shape[-1]
+    w = jnp.where(mask, kernel.w(p.r, re), 0.0)
+    e = p.rij / p.r[..., None]
+    m = jnp.einsum("nk,nka,nkb->nab", w, e, e)
+    n = jnp.sum(w, axis=1)
+    safe_n = jnp.where(n > 0, n, 1.0)
+    mn = m / safe_n[:, None, None]
+    det = jnp.linalg.det(d * mn)
+    ok = (det > det_min) & (n > 0)
+    eye = jnp.eye(d, dtype=m.dtype)
+    inv = jnp.linalg.inv(jnp.where(ok[:, None, None], m, eye))
+    return jnp.where(ok[:, None, None], inv, 0.0)
+
+
+# --- Laplacians: all are  <lap phi>_i = sum_j a_ij (phi_j - phi_i)  with symmetric a_ij --------
+def laplacian_coefficients(form, p: Pairs, kernel: Kernel, re, lc: LatticeConstants, mask):
+    """Pair coefficients a_ij of the Laplacian models.
+
+    'lambda': eq. 5,  a = 2d w / (n0 lambda)            (viscous term)
+    'il':     eq. 6,  a = 2d w / (n0 r^2)               (PPE, MPS-IL)
+    'hl':     eqs. 10/13 in d dimensions, a = (w'' + (d - 3) w'/r) / n0_hl   (PPE, MPS-HL);
+              d = 2 gives eq. 10, d = 3 eq. 13 (docs/method_notes.md: derivation, normalisation).
+    """
+    d = p.rij.shape[-1]
+    if form == "lambda":
+        a = 2.0 * d * kernel.w(p.r, re) / (lc.n0 * lc.lam)
+    elif form == "il":
+        a = 2.0 * d * kernel.w(p.r, re) / (lc.n0 * p.r**2)
+    elif form == "hl":
+        a = (kernel.d2w(p.r, re) + (d - 3) * kernel.dw(p.r, re) / p.r) / lc.n0_hl
+    else:
+        raise ValueError(f"unknown Laplacian form {form!r}")
+    return jnp.where(mask, a, 0.0)
+
+
+def laplacian(phi, a, p: Pairs):
+    """sum_j a_ij (phi_j - phi_i) for scalar (N,) or vector (N, d) fields."""
+    phij = gather(phi, p)
+    if phi.ndim == 1:
+        return jnp.sum(a * (phij - phi[:, None]), axis=1)
+    return jnp.sum(a[..., None] * (phij - phi[:, None, :]), axis=1)
+
+
+def dn_dt(velocity, p: Pairs, kernel: Kernel, re, mask=None):
+    """Dn/Dt_i = sum_j (dw/dr)(r_ij . u_ij)/r_ij (eq. 9 in 2D, eq. 14 in 3D): > 0 when compressing."""
+    uij = gather(velocity, p) - velocity[:, None, :]
+    dw = kernel.dw(p.r, re)
+    if mask is not None:
+        dw = jnp.where(mask, dw, 0.0)
+    return jnp.sum(dw * jnp.sum(p.rij * uij, axis=-1) / p.r, axis=1)
+
+
+def free_surface(n, n0, beta):
+    """Free-surface particles: n*_i < beta n0 (Koshizuka & Oka 1996; method notes item 7)."""
+    return n < beta * n0

@@ -1,0 +1,89 @@
+"""The semi-implicit fractional step of MPS (Koshizuka & Oka 1996), composed at trace time from
+a Scheme and the scene's effects.
+
+  1. explicit:  u* = u^n + dt * sum(effects)(r^n, u^n),   r* = r^n + dt u*
+  2. implicit:  -<lap p^{n+1}>(r*) = (rho/dt) S  (mpsjax.pressure), p = 0 on the free surface
+  3. correct:   u^{n+1} = u* - (dt/rho) <grad p^{n+1}>(r*),   r^{n+1} = r^n + dt u^{n+1}
+Wall and dummy particles do not move.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from . import operators as op
+from . import pressure
+from .effects import EFFECTS
+from .model import Model
+from .state import B_INTERNAL, B_SURFACE, B_WALL, DUMMY, FLUID, State
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class StepInfo:
+    solve: pressure.SolveInfo
+    position_star: jax.Array
+
+
+def make_step(model: Model):
+    """Return ``step(params, state, idx, dt) -> (state, StepInfo)`` for ``model``."""
+    scheme = model.scheme
+    kernel = model.kernel
+    effect_fns = [EFFECTS[name] for name in model.effects if name in EFFECTS]
+    if scheme.anticlustering and "anticlustering" not in model.effects:
+        effect_fns.append(EFFECTS["anticlustering"])
+    lc_n = model.lc_n
+    reference = "min" if scheme.gradient == "gm" else "self"
+
+    def step(params, state: State, idx, dt):
+        x, u = state.position, state.velocity
+        fluid = state.active & (state.kind == FLUID)
+        carries_p = state.active & (state.kind != DUMMY)
+        rho = params["density"]
+
+        # 1. explicit part
+        p0 = op.pairs(x, idx, state.active, model.far)
+        u_star = u
+        if effect_fns:
+            acc = sum(f(model, params, state, p0, dt) for f in effect_fns)
+            u_star = jnp.where(fluid[:, None], u + dt * acc, u)
+        x_star = jnp.where(fluid[:, None], x + dt * u_star, x)
+
+        # 2. pressure Poisson equation at r*
+        p1 = op.pairs(x_star, idx, state.active, model.far)
+        pm = p1.valid & carries_p[:, None] & carries_p[p1.j]
+        n_star = op.number_density(p1, kernel, model.re_n)
+        surface = op.free_surface(n_star, lc_n.n0, model.surface_threshold) & carries_p
+        unknown = carries_p & ~surface
+        if scheme.source == "standard":
+            src = pressure.source_standard(n_star, lc_n.n0, dt)
+        else:
+            dndt_star = op.dn_dt(u_star, p1, kernel, model.re_n)
+            if scheme.source == "hs":
+                src = pressure.source_hs(dndt_star, lc_n.n0_div)
+            else:
+                n_k = op.number_density(p0, kernel, model.re_n)
+                dndt_k = op.dn_dt(u, p0, kernel, model.re_n)
+                src = pressure.source_ecs(dndt_star, dndt_k, n_k, state.n_init, lc_n.n0,
+                                          lc_n.n0_div, model.ecs_gamma, dt)
+        rhs = jnp.where(unknown, rho / dt * src, 0.0)
+        a = op.laplacian_coefficients(scheme.laplacian, p1, kernel, model.re_lap, model.lc_lap, pm)
+        p, info = pressure.solve(a, p1.j, unknown, rhs, state.pressure, model.cg_tolerance,
+                                 model.cg_max_iterations)
+
+        # 3. pressure correction
+        corr = None
+        if scheme.gradient == "gc":
+            corr = op.correction_matrix(p1, kernel, model.re_n, pm, model.gc_det_min)
+        grad = op.gradient(p, p1, kernel, model.re_n, lc_n.n0, pm, reference, corr)
+        u_new = jnp.where(fluid[:, None], u_star - (dt / rho) * grad, u)
+        x_new = jnp.where(fluid[:, None], x + dt * u_new, x)
+        flag = jnp.where(state.kind != FLUID, B_WALL, jnp.where(surface, B_SURFACE, B_INTERNAL))
+        new = state.replace(position=x_new, velocity=u_new, pressure=p, number_density=n_star,
+                            flag=flag.astype(jnp.int32), time=state.time + dt,
+                            dt=jnp.asarray(dt, state.time.dtype))
+        return new, StepInfo(solve=info, position_star=x_star)
+
+    return step
