@@ -1,0 +1,1 @@
+scene: dambreak3d

@@ -1,0 +1,1 @@
+scene: elliptical_drop2d

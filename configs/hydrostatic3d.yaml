@@ -1,0 +1,1 @@
+scene: hydrostatic3d

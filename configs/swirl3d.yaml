@@ -1,0 +1,1 @@
+scene: swirl3d

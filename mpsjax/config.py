@@ -1,0 +1,225 @@
+"""One settings schema with defaults; YAML loading, dotted ``--set`` overrides, validation.
+
+Every error is a ``ConfigError`` whose one-line message names the key and the problem.
+"""
+from __future__ import annotations
+
+import copy
+import difflib
+from pathlib import Path
+
+import yaml
+
+
+class ConfigError(ValueError):
+    pass
+
+
+# The schema: section -> key -> default.  ``None`` means "the scene decides".
+DEFAULTS = {
+    "scene": None,
+    "scheme": "MPS-HS-HL-ECS-GC-BK-AC",
+    "precision": "float64",
+    "effects": None,                 # list; None = the scene's own list
+    "particles": {
+        "spacing": None,             # l0 [m]
+        "re_number_density": 2.1,    # r_e / l0 for n, gradient, Dn/Dt, anti-clustering
+        "re_laplacian": 2.1,         # r_e / l0 for the Laplacians
+    },
+    "fluid": {"density": 1000.0, "viscosity": 0.0},   # rho [kg/m3], kinematic nu [m2/s]
+    "gravity": None,                 # list of d components [m/s2]; None = scene default
+    "time": {
+        "t_end": None,
+        "courant": 0.2,
+        "dt_max": None,              # None = scene default
+        "dt_min": 1e-9,
+        "viscous_number": 0.125,     # dt <= viscous_number * l0^2 / nu
+        "chunk": 50,                 # steps per jitted lax.scan chunk
+    },
+    "pressure": {
+        "tolerance": 1e-8,           # CG: ||r|| <= tolerance ||b||
+        "max_iterations": 2000,
+        "surface_threshold": 0.97,   # beta_fs: free surface where n* < beta_fs n0
+        "ecs_gamma": 0.97,           # gamma of eq. 11
+        "gc_det_min": 0.3,           # GC falls back to eq. 4 where det(d M_i) < this
+        "normalisation": "lattice",  # lattice | paper (docs/method_notes.md)
+    },
+    "anticlustering": {
+        "alpha": 1.0,
+        "beta": 2.0,
+        "sound_speed": None,         # c_s [m/s]; None = 10 x the scene's velocity scale
+        "distance_ratio": 0.99,      # the 0.99 l0 switch of eq. 18
+    },
+    "neighbors": {"backend": "hash", "skin": 0.5, "capacity_factor": 1.5},  # skin in l0
+    "divergence": {
+        "pressure_factor": 100.0,    # |p| > factor * scene pressure scale
+        "velocity_factor": 10.0,     # |u| > factor * scene velocity scale
+        "n_ratio_max": 2.0,          # n*/n0 of a fluid particle above this
+    },
+    "output": {"probe_every": 1},
+    "geometry": {},                  # scene-specific keys, checked by the scene builder
+}
+
+_FREE_SECTIONS = ("geometry",)
+
+
+def _suggest(key, options):
+    m = difflib.get_close_matches(key, list(options), n=1, cutoff=0.6)
+    return f" (did you mean '{m[0]}'?)" if m else ""
+
+
+def _merge(base, over, prefix=""):
+    for k, v in over.items():
+        path = f"{prefix}{k}"
+        if k not in base:
+            raise ConfigError(f"{path}: unknown key{_suggest(k, base)}")
+        if isinstance(base[k], dict) and k not in _FREE_SECTIONS:
+            if not isinstance(v, dict):
+                raise ConfigError(f"{path}: expected a section (mapping), got {v!r}")
+            _merge(base[k], v, prefix=path + ".")
+        elif k in _FREE_SECTIONS:
+            if not isinstance(v, dict):
+                raise ConfigError(f"{path}: expected a section (mapping), got {v!r}")
+            base[k].update(v)
+        else:
+            base[k] = v
+    return base
+
+
+def parse_value(text: str):
+    """A --set value: YAML scalars and lists (1e-3, true, [0, -9.8], MPS-IL-GM-BK)."""
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError:
+        return text
+
+
+def apply_set(cfg: dict, assignment: str) -> dict:
+    """Apply one ``key.sub=value`` override in place."""
+    if "=" not in assignment:
+        raise ConfigError(f"--set {assignment}: expected key=value")
+    key, text = assignment.split("=", 1)
+    key = key.strip()
+    parts = key.split(".")
+    node, schema = cfg, DEFAULTS
+    for i, part in enumerate(parts):
+        path = ".".join(parts[: i + 1])
+        last = i == len(parts) - 1
+        if not isinstance(node, dict):
+            raise ConfigError(f"{path}: not a section")
+        free = i > 0 and parts[i - 1] in _FREE_SECTIONS
+        if not free and part not in schema:
+            raise ConfigError(f"{path}: unknown key{_suggest(part, schema)}")
+        if last:
+            if not free and isinstance(schema[part], dict) and part not in _FREE_SECTIONS:
+                raise ConfigError(f"{path}: is a section; set one of its keys")
+            node[part] = parse_value(text)
+        else:
+            node = node.setdefault(part, {})
+            schema = schema.get(part, {}) if not free else {}
+    return cfg
+
+
+def load_config(path=None, overrides=(), data=None) -> dict:
+    """Load a YAML config (or a dict), apply ``overrides`` ('key=value'), fill defaults, validate.
+
+    Returns the resolved settings as a plain nested dict."""
+    if data is None:
+        if path is None:
+            raise ConfigError("config: give a YAML file or a dict")
+        p = Path(path)
+        if not p.exists():
+            raise ConfigError(f"config: file not found: {path}")
+        try:
+            data = yaml.safe_load(p.read_text()) or {}
+        except yaml.YAMLError as e:
+            raise ConfigError(f"config: {path} is not valid YAML: {str(e).splitlines()[0]}") from None
+    if not isinstance(data, dict):
+        raise ConfigError("config: the top level must be a mapping of sections")
+    cfg = _merge(copy.deepcopy(DEFAULTS), copy.deepcopy(data))
+    for ov in overrides:
+        apply_set(cfg, ov)
+    validate(cfg)
+    return cfg
+
+
+def _num(cfg, key, lo=None, hi=None, lo_open=False, hi_open=False, allow_none=False, integer=False):
+    sec, _, k = key.rpartition(".")
+    node = cfg
+    for part in sec.split(".") if sec else []:
+        node = node[part]
+    v = node[k]
+    if v is None and allow_none:
+        return
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ConfigError(f"{key}: expected a number, got {v!r}")
+    if integer and int(v) != v:
+        raise ConfigError(f"{key}: expected an integer, got {v!r}")
+    if v != v:
+        raise ConfigError(f"{key}: is NaN")
+    if lo is not None and (v < lo or (lo_open and v == lo)):
+        raise ConfigError(f"{key}: must be {'>' if lo_open else '>='} {lo}, got {v!r}")
+    if hi is not None and (v > hi or (hi_open and v == hi)):
+        raise ConfigError(f"{key}: must be {'<' if hi_open else '<='} {hi}, got {v!r}")
+
+
+def validate(cfg: dict) -> None:
+    from .scheme import Scheme, SchemeError
+    from .scenes import SCENES
+
+    if cfg["scene"] is None:
+        raise ConfigError(f"scene: missing (one of: {', '.join(sorted(SCENES))})")
+    if cfg["scene"] not in SCENES:
+        raise ConfigError(f"scene: unknown scene {cfg['scene']!r}{_suggest(str(cfg['scene']), SCENES)}")
+    try:
+        Scheme.from_name(cfg["scheme"])
+    except SchemeError as e:
+        raise ConfigError(str(e)) from None
+    if cfg["precision"] not in ("float32", "float64"):
+        raise ConfigError(f"precision: must be float32 or float64, got {cfg['precision']!r}")
+    _num(cfg, "particles.spacing", 0, lo_open=True, allow_none=True)
+    _num(cfg, "particles.re_number_density", 1.0, 6.0, lo_open=True)
+    _num(cfg, "particles.re_laplacian", 1.0, 6.0, lo_open=True)
+    _num(cfg, "fluid.density", 0, lo_open=True)
+    _num(cfg, "fluid.viscosity", 0)
+    _num(cfg, "time.t_end", 0, lo_open=True, allow_none=True)
+    _num(cfg, "time.courant", 0, 1, lo_open=True, hi_open=True)
+    _num(cfg, "time.dt_max", 0, lo_open=True, allow_none=True)
+    _num(cfg, "time.dt_min", 0, lo_open=True)
+    _num(cfg, "time.viscous_number", 0, lo_open=True)
+    _num(cfg, "time.chunk", 1, integer=True)
+    _num(cfg, "pressure.tolerance", 0, 1, lo_open=True, hi_open=True)
+    _num(cfg, "pressure.max_iterations", 1, integer=True)
+    _num(cfg, "pressure.surface_threshold", 0, 1, lo_open=True, hi_open=True)
+    _num(cfg, "pressure.ecs_gamma", 0, 1, lo_open=True)
+    _num(cfg, "pressure.gc_det_min", 0)
+    if cfg["pressure"]["normalisation"] not in ("lattice", "paper"):
+        raise ConfigError("pressure.normalisation: must be 'lattice' or 'paper', "
+                          f"got {cfg['pressure']['normalisation']!r}")
+    _num(cfg, "anticlustering.alpha", 0)
+    _num(cfg, "anticlustering.beta", 0)
+    _num(cfg, "anticlustering.sound_speed", 0, allow_none=True)
+    _num(cfg, "anticlustering.distance_ratio", 0, 2, lo_open=True)
+    if cfg["neighbors"]["backend"] != "hash":
+        raise ConfigError(f"neighbors.backend: unknown backend {cfg['neighbors']['backend']!r} "
+                          "(available: hash)")
+    _num(cfg, "neighbors.skin", 0, 5, lo_open=True)
+    _num(cfg, "neighbors.capacity_factor", 1, 10)
+    _num(cfg, "divergence.pressure_factor", 0, lo_open=True)
+    _num(cfg, "divergence.velocity_factor", 0, lo_open=True)
+    _num(cfg, "divergence.n_ratio_max", 1, lo_open=True)
+    _num(cfg, "output.probe_every", 1, integer=True)
+    if cfg["effects"] is not None:
+        from .effects import EFFECTS, STRUCTURAL
+        if not isinstance(cfg["effects"], list):
+            raise ConfigError(f"effects: expected a list, got {cfg['effects']!r}")
+        for e in cfg["effects"]:
+            if e not in EFFECTS and e not in STRUCTURAL:
+                known = list(EFFECTS) + list(STRUCTURAL)
+                raise ConfigError(f"effects: unknown effect {e!r}{_suggest(str(e), known)}")
+    if cfg["gravity"] is not None:
+        g = cfg["gravity"]
+        if not isinstance(g, list) or not all(isinstance(c, (int, float)) and not isinstance(c, bool)
+                                              for c in g):
+            raise ConfigError(f"gravity: expected a list of numbers, got {g!r}")
+    SCENES[cfg["scene"]].check(cfg)

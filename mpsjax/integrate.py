@@ -1,0 +1,197 @@
+"""Time integration: Courant-limited dt, many steps per jitted ``lax.scan`` chunk, neighbour
+rebuilds with overflow/skin checks (a chunk computed on an invalid list is discarded and redone
+with a larger list), and the divergence detector."""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time as _time
+from typing import Callable, Dict, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import neighbors
+from .model import Model
+from .state import FLUID, State
+from .step import make_step
+
+RUNNING, DONE, REDO_OVERFLOW, REDO_SKIN = 0, 1, 2, 3
+NONFINITE, CG_FAIL, P_BLOWUP, U_BLOWUP, DT_MIN, N_RANGE = 10, 11, 12, 13, 14, 15
+REASONS = {
+    NONFINITE: "non-finite position, velocity or pressure",
+    CG_FAIL: "pressure solve did not reach pressure.tolerance within pressure.max_iterations",
+    P_BLOWUP: "pressure blow-up: |p| above divergence.pressure_factor x the scene's pressure scale",
+    U_BLOWUP: "velocity blow-up: |u| above divergence.velocity_factor x the scene's velocity scale",
+    DT_MIN: "velocity blow-up: the Courant time step fell below time.dt_min",
+    N_RANGE: "number density out of range: n*/n0 above divergence.n_ratio_max",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Limits:
+    t_end: float
+    pressure_max: float
+    velocity_max: float
+    n_ratio_max: float
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Carry:
+    state: State
+    nbrs: neighbors.NeighborList
+    code: jax.Array
+    steps: jax.Array
+    cg_sum: jax.Array
+    cg_max: jax.Array
+    p_absmax: jax.Array
+
+
+def init_carry(state, nbrs) -> Carry:
+    z = jnp.asarray(0, jnp.int32)
+    return Carry(state, nbrs, z, z, z, z, jnp.zeros((), state.pressure.dtype))
+
+
+def time_step(model: Model, params, state: State, t_end):
+    """dt = min(courant l0/|u|max, viscous_number l0^2/nu, dt_max, t_end - t); also returns the
+    Courant value before clipping, for the dt_min check."""
+    fluid = state.active & (state.kind == FLUID)
+    umax = jnp.sqrt(jnp.max(jnp.where(fluid, jnp.sum(state.velocity**2, -1), 0.0)))
+    tiny = jnp.finfo(state.velocity.dtype).tiny
+    dt_c = model.courant * model.spacing / jnp.maximum(umax, tiny)
+    nu = params["viscosity"]
+    dt_v = jnp.where(nu > 0, model.viscous_number * model.spacing**2 / jnp.where(nu > 0, nu, 1.0),
+                     jnp.inf)
+    dt = jnp.minimum(jnp.minimum(dt_c, dt_v), model.dt_max)
+    dt = jnp.minimum(dt, t_end - state.time)
+    return dt, jnp.minimum(dt_c, dt_v), umax
+
+
+def make_chunk(model: Model, limits: Limits, probes: Dict[str, Callable], length: int):
+    """A jitted function (params, carry) -> (carry, rows) advancing up to ``length`` steps."""
+    step = make_step(model)
+    names = tuple(probes)
+    n0 = model.lc_n.n0
+    eps_t = 1e-9 * limits.t_end
+
+    def one(params, c: Carry):
+        s = c.state
+        dt, dt_courant, umax = time_step(model, params, s, limits.t_end)
+        act = s.active
+        margin = 2.0 * dt * umax + 1e-12
+        nbrs = neighbors.update(c.nbrs, s.position, act, margin=margin)
+        new, info = step(params, s, nbrs.idx, dt)
+        valid = neighbors.still_valid(nbrs, info.position_star, act) & \
+            neighbors.still_valid(nbrs, new.position, act)
+        fluid = new.active & (new.kind == FLUID)
+        finite = (jnp.all(jnp.isfinite(new.position)) & jnp.all(jnp.isfinite(new.velocity))
+                  & jnp.all(jnp.isfinite(new.pressure)))
+        pmax = jnp.max(jnp.abs(jnp.where(new.active, new.pressure, 0.0)))
+        u_new = jnp.sqrt(jnp.max(jnp.where(fluid, jnp.sum(new.velocity**2, -1), 0.0)))
+        nmax = jnp.max(jnp.where(fluid, new.number_density, 0.0)) / n0
+        code = jnp.asarray(RUNNING, jnp.int32)
+        for cond, k in ((nmax > limits.n_ratio_max, N_RANGE), (dt_courant < model.dt_min, DT_MIN),
+                        (u_new > limits.velocity_max, U_BLOWUP), (pmax > limits.pressure_max, P_BLOWUP),
+                        (~info.solve.converged, CG_FAIL), (~finite, NONFINITE)):
+            code = jnp.where(cond, k, code)
+        code = jnp.where((code == RUNNING) & (new.time >= limits.t_end - eps_t), DONE, code)
+        code = jnp.where(~valid, REDO_SKIN, code)
+        code = jnp.where(nbrs.overflow, REDO_OVERFLOW, code)
+        it = info.solve.iterations
+        nc = Carry(new, nbrs, code, c.steps + 1, c.cg_sum + it, jnp.maximum(c.cg_max, it),
+                   jnp.maximum(c.p_absmax, pmax))
+        row = dict(time=new.time, dt=dt, cg_iterations=it, cg_residual=info.solve.residual,
+                   u_max=u_new, **{k: probes[k](new, n0) for k in names})
+        return nc, row
+
+    def body(params, c: Carry, _):
+        def run(c):
+            nc, row = one(params, c)
+            return nc, (row, jnp.asarray(True))
+
+        def skip(c):
+            # shape-only evaluation of a row (no compute at run time)
+            row = jax.tree_util.tree_map(jnp.zeros_like, jax.eval_shape(lambda c: one(params, c)[1], c))
+            return c, (row, jnp.asarray(False))
+
+        return jax.lax.cond(c.code == RUNNING, run, skip, c)
+
+    @jax.jit
+    def chunk(params, c: Carry):
+        return jax.lax.scan(lambda c, x: body(params, c, x), c, None, length=length)
+
+    return chunk
+
+
+@dataclasses.dataclass
+class Result:
+    status: str
+    reason: str
+    state: State
+    rows: Dict[str, np.ndarray]
+    steps: int
+    cg_iterations_mean: float
+    cg_iterations_max: int
+    max_abs_pressure: float
+    wall_time_s: float
+    compile_time_s: float
+    reallocations: int
+
+
+def simulate(model: Model, params, state: State, limits: Limits, probes, chunk_length=50,
+             skin=None, capacity_factor=1.5, progress: Optional[Callable] = None,
+             max_reallocations=20) -> Result:
+    """Run to ``limits.t_end`` or until the divergence detector stops the run."""
+    skin = 0.5 * model.spacing if skin is None else skin
+    nbrs = neighbors.allocate(state.position, state.active, model.r_search, skin, capacity_factor)
+    carry = init_carry(state, nbrs)
+    chunk = make_chunk(model, limits, probes, chunk_length)
+    rows = []
+    t0 = _time.perf_counter()
+    compile_time = 0.0
+    compiled = {}
+    reallocs = 0
+    while True:
+        key = (carry.nbrs.capacity, carry.nbrs.bucket_capacity, carry.nbrs.skin)
+        if key not in compiled:  # ahead-of-time compile, so compile time is measured apart
+            tc = _time.perf_counter()
+            compiled[key] = chunk.lower(params, carry).compile()
+            compile_time += _time.perf_counter() - tc
+        new, (out, ran) = compiled[key](params, carry)
+        code = int(new.code)
+        if code in (REDO_OVERFLOW, REDO_SKIN):
+            reallocs += 1
+            if reallocs > max_reallocations:
+                return _result("failed", "neighbour list kept overflowing", carry, rows, t0,
+                               compile_time, reallocs)
+            s = carry.state
+            if code == REDO_OVERFLOW:
+                nb = neighbors.grow(new.nbrs, s.position, s.active)
+            else:
+                nb = neighbors.allocate(s.position, s.active, model.r_search,
+                                        1.5 * carry.nbrs.skin, capacity_factor)
+            carry = dataclasses.replace(carry, nbrs=nb)
+            continue
+        ran = np.asarray(ran)
+        rows.append({k: np.asarray(v)[ran] for k, v in out.items()})
+        carry = new
+        if progress is not None:
+            progress(carry)
+        if code != RUNNING:
+            break
+    status = "completed" if code == DONE else "diverged"
+    return _result(status, "" if code == DONE else REASONS[code], carry, rows, t0, compile_time,
+                   reallocs)
+
+
+def _result(status, reason, carry, rows, t0, compile_time, reallocs):
+    merged = {k: np.concatenate([r[k] for r in rows]) for k in rows[0]} if rows else {}
+    steps = int(carry.steps)
+    return Result(
+        status=status, reason=reason, state=carry.state, rows=merged, steps=steps,
+        cg_iterations_mean=float(carry.cg_sum) / max(steps, 1), cg_iterations_max=int(carry.cg_max),
+        max_abs_pressure=float(carry.p_absmax),
+        wall_time_s=_time.perf_counter() - t0 - compile_time, compile_time_s=compile_time,
+        reallocations=reallocs)

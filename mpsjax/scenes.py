@@ -1,0 +1,262 @@
+"""Scene builders: initial particles, the effects a scene needs, its scales and its probes.
+
+Each scene is a ``Scene`` record; ``SCENES[name].build(cfg)`` returns a ``SceneData``.
+Geometry keys live in the config's ``geometry:`` section and are checked by ``Scene.check``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+from typing import Callable, Dict, Tuple
+
+import jax.numpy as jnp
+import numpy as np
+
+from .config import ConfigError
+from .state import DUMMY, FLUID, WALL
+
+
+@dataclasses.dataclass
+class SceneData:
+    position: np.ndarray
+    velocity: np.ndarray
+    kind: np.ndarray
+    velocity_scale: float           # U: divergence threshold, default c_s
+    pressure_scale: float           # P: divergence threshold
+    probes: Dict[str, Callable]     # name -> f(state, n0) -> scalar (jittable)
+    exact: Dict[str, float]         # exact/reference values the tests and reports use
+
+
+@dataclasses.dataclass(frozen=True)
+class Scene:
+    name: str
+    dim: int
+    summary: str
+    geometry: Dict[str, object]     # geometry key -> default
+    defaults: Dict[str, object]     # dotted setting -> scene default (for None settings)
+    effects: Tuple[str, ...]
+    builder: Callable
+
+    def check(self, cfg):
+        for k, v in cfg["geometry"].items():
+            if k not in self.geometry:
+                import difflib
+                m = difflib.get_close_matches(k, list(self.geometry), n=1)
+                hint = f" (did you mean '{m[0]}'?)" if m else ""
+                raise ConfigError(f"geometry.{k}: unknown key for scene {self.name}{hint}")
+            default = self.geometry[k]
+            if isinstance(default, (int, float)) and (isinstance(v, bool) or not isinstance(v, (int, float))):
+                raise ConfigError(f"geometry.{k}: expected a number, got {v!r}")
+            if isinstance(default, (int, float)) and v <= 0 and k not in ("omega", "strain_rate", "velocity"):
+                raise ConfigError(f"geometry.{k}: must be > 0, got {v!r}")
+        g = cfg["gravity"]
+        if g is not None and len(g) != self.dim:
+            raise ConfigError(f"gravity: scene {self.name} is {self.dim}D, got {len(g)} components")
+        effects = cfg["effects"] if cfg["effects"] is not None else list(self.effects)
+        if "walls" in effects and "walls" not in self.effects:
+            raise ConfigError(f"effects: scene {self.name} has no wall geometry, so 'walls' cannot be used")
+        if "walls" in self.effects and "walls" not in effects:
+            raise ConfigError(f"effects: scene {self.name} is built with walls; 'walls' cannot be removed")
+        s = self.setting(cfg, "particles.spacing")
+        if s is not None:
+            size = min(v for k, v in self.geom(cfg).items() if k in ("length", "radius", "width",
+                                                                      "column_width", "depth"))
+            if s > size / 2:
+                raise ConfigError(f"particles.spacing: {s} is too coarse for scene {self.name} "
+                                  f"(at most {size / 2})")
+            est = (size / s) ** self.dim
+            if est > 5e6:
+                raise ConfigError(f"particles.spacing: {s} gives ~{est:.0f} particles (limit 5e6)")
+
+    def geom(self, cfg):
+        g = dict(self.geometry)
+        g.update(cfg["geometry"])
+        return g
+
+    def setting(self, cfg, dotted):
+        sec, _, key = dotted.rpartition(".")
+        node = cfg
+        for part in sec.split(".") if sec else []:
+            node = node[part]
+        v = node[key]
+        return self.defaults.get(dotted) if v is None else v
+
+
+def lattice(lo, hi, l0):
+    """Points lo + i l0 (i = 0 .. round((hi - lo)/l0)) along each axis, inclusive."""
+    axes = [lo[a] + l0 * np.arange(int(round((hi[a] - lo[a]) / l0)) + 1) for a in range(len(lo))]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(lo))
+
+
+def tank(interior, fluid_hi, l0, layers=3):
+    """Fluid block [0, fluid_hi] in a tank [0, interior] open at the top (axis 1 is up):
+    cell-centred particles ((i + 1/2) l0), one layer of wall particles and ``layers - 1`` of
+    dummy particles outside the walls."""
+    d = len(interior)
+    fl = lattice([0.5 * l0] * d, [h - 0.5 * l0 for h in fluid_hi], l0)
+    lo = [-(layers - 0.5) * l0] * d
+    hi = [interior[a] + (layers - 0.5) * l0 for a in range(d)]
+    hi[1] = interior[1] - 0.5 * l0
+    pts = lattice(lo, hi, l0)
+    depth = np.zeros(len(pts))
+    for a in range(d):
+        below = np.ceil(-pts[:, a] / l0 - 1e-9)
+        above = np.ceil((pts[:, a] - interior[a]) / l0 - 1e-9) if a != 1 else np.zeros(len(pts))
+        depth = np.maximum(depth, np.maximum(below, above))
+    walls = pts[depth >= 1]
+    kinds = np.where(depth[depth >= 1] == 1, WALL, DUMMY)
+    pos = np.concatenate([fl, walls])
+    kind = np.concatenate([np.full(len(fl), FLUID), kinds])
+    return pos, kind
+
+
+def _nearest(pos, point, kind=None, k=1):
+    d = np.linalg.norm(pos - np.asarray(point), axis=1)
+    if kind is not None:
+        d = np.where(kind, d, np.inf)
+    return np.argsort(d)[:k]
+
+
+def _probe_particle(i):
+    return (lambda s, n0: s.pressure[i]), (lambda s, n0: s.number_density[i] / n0)
+
+
+def _semi_axes(s, n0):
+    """Semi-axes of the ellipse with the fluid's second moments: a = 2 sqrt(lambda_max)."""
+    m = s.active & (s.kind == FLUID)
+    w = m.astype(s.position.dtype)
+    c = jnp.sum(s.position * w[:, None], 0) / jnp.sum(w)
+    x = (s.position - c) * w[:, None]
+    cov = x.T @ x / jnp.sum(w)
+    tr, det = cov[0, 0] + cov[1, 1], cov[0, 0] * cov[1, 1] - cov[0, 1] ** 2
+    disc = jnp.sqrt(jnp.maximum(tr * tr / 4 - det, 0.0))
+    return 2 * jnp.sqrt(tr / 2 + disc), 2 * jnp.sqrt(jnp.maximum(tr / 2 - disc, 0.0))
+
+
+def build_patch(cfg, scene: Scene):
+    """Swirling square (2D) / cube (3D) patch, eq. 19; or the extruding cube (sec. 4.2.2)."""
+    g = scene.geom(cfg)
+    d = scene.dim
+    l0 = scene.setting(cfg, "particles.spacing")
+    L = g["length"]
+    pos = lattice([-L / 2] * d, [L / 2] * d, l0)
+    vel = np.zeros_like(pos)
+    if "omega" in g:
+        om = g["omega"]
+        vel[:, 0], vel[:, 1] = om * pos[:, 1], -om * pos[:, 0]
+        U, P = om * L / math.sqrt(2), cfg["fluid"]["density"] * om**2 * L**2
+        exact = {"p_centre_initial": (-0.14734 if d == 2 else -0.11243) * P}
+    else:
+        U = abs(g["velocity"])
+        vel[pos[:, 2] > 1e-9 * L, 2] = -g["velocity"]
+        P = cfg["fluid"]["density"] * U * L / scene.setting(cfg, "time.dt_max")
+        exact = {}
+    c = int(_nearest(pos, np.zeros(d))[0])
+    pc, nc = _probe_particle(c)
+    probes = {"p_centre": pc, "n_ratio_centre": nc}
+    return SceneData(pos, vel, np.full(len(pos), FLUID), U, P, probes, exact)
+
+
+def build_drop(cfg, scene: Scene):
+    """Elliptical drop (Monaghan 1994): circle of radius R, u = A x, v = -A y."""
+    g = scene.geom(cfg)
+    l0 = scene.setting(cfg, "particles.spacing")
+    R, A = g["radius"], g["strain_rate"]
+    m = int(math.ceil(R / l0))
+    pts = lattice([-m * l0] * 2, [m * l0] * 2, l0)
+    pos = pts[np.linalg.norm(pts, axis=1) <= R * (1 + 1e-12)]
+    vel = np.stack([A * pos[:, 0], -A * pos[:, 1]], 1)
+    from .references import elliptical_drop
+    t_end = scene.setting(cfg, "time.t_end")
+    a, b = elliptical_drop(t_end, R, A)
+    probes = {"semi_major": lambda s, n0: _semi_axes(s, n0)[0],
+              "semi_minor": lambda s, n0: _semi_axes(s, n0)[1]}
+    return SceneData(pos, vel, np.full(len(pos), FLUID), A * R, cfg["fluid"]["density"] * (A * R) ** 2,
+                     probes, {"semi_major_end": a, "semi_minor_end": b})
+
+
+def build_tank(cfg, scene: Scene):
+    """Hydrostatic tank or dam break: fluid block in a walled tank, gravity along -y."""
+    g = scene.geom(cfg)
+    d = scene.dim
+    l0 = scene.setting(cfg, "particles.spacing")
+    layers = 1 + int(math.ceil(max(cfg["particles"]["re_number_density"],
+                                   cfg["particles"]["re_laplacian"]) - 1e-9))
+    rho = cfg["fluid"]["density"]
+    grav = scene.setting(cfg, "gravity")
+    gmag = float(np.linalg.norm(grav))
+    if "column_width" in g:   # dam break
+        interior = [g["tank_length"], g["tank_height"]] + ([g["tank_depth"]] if d == 3 else [])
+        fluid_hi = [g["column_width"], g["column_height"]] + ([g["tank_depth"]] if d == 3 else [])
+        H = g["column_height"]
+        pos, kind = tank(interior, fluid_hi, l0, layers)
+        fl = kind == FLUID
+
+        def front(s, n0):
+            m = s.active & (s.kind == FLUID)
+            return jnp.max(jnp.where(m, s.position[:, 0], -jnp.inf)) + 0.5 * l0
+
+        probes = {"front": front}
+        exact = {"column_width": g["column_width"]}
+    else:                     # hydrostatic tank
+        W, H = g["width"], g["depth"]
+        interior = [W, H + 4 * l0] + ([W] if d == 3 else [])
+        fluid_hi = [W, H] + ([W] if d == 3 else [])
+        pos, kind = tank(interior, fluid_hi, l0, layers)
+        centre = [W / 2, 0.0] + ([W / 2] if d == 3 else [])
+        near = np.nonzero((np.linalg.norm(pos - np.asarray(centre), axis=1) < 1.0 * l0)
+                          & (kind != DUMMY))[0]
+        near = jnp.asarray(near)
+
+        def p_bottom(s, n0):
+            return jnp.mean(s.pressure[near])
+
+        probes = {"p_bottom": p_bottom}
+        exact = {"p_bottom": rho * gmag * H}
+    vel = np.zeros_like(pos)
+    U = math.sqrt(2 * gmag * H) if gmag > 0 else 1.0
+    return SceneData(pos, vel, kind, U, rho * max(gmag, 1e-12) * H, probes, exact)
+
+
+def _scene(name, dim, summary, geometry, defaults, effects, builder):
+    return Scene(name, dim, summary, geometry, defaults, tuple(effects), builder)
+
+
+SCENES = {
+    s.name: s for s in [
+        _scene("swirl2d", 2, "swirling square patch, L = 1 m, omega = 10/s (paper sec. 4.1)",
+               {"length": 1.0, "omega": 10.0},
+               {"particles.spacing": 0.025, "time.t_end": 0.5, "time.dt_max": 1e-2,
+                "gravity": [0.0, 0.0]}, [], build_patch),
+        _scene("swirl3d", 3, "swirling cube, L = 1 m, omega = 10/s about z (paper sec. 4.2.1)",
+               {"length": 1.0, "omega": 10.0},
+               {"particles.spacing": 0.05, "time.t_end": 0.5, "time.dt_max": 1e-2,
+                "gravity": [0.0, 0.0, 0.0]}, [], build_patch),
+        _scene("extrude3d", 3, "cube whose z > 0 half moves at -0.1 m/s along z (paper sec. 4.2.2)",
+               {"length": 1.0, "velocity": 0.1},
+               {"particles.spacing": 0.05, "time.t_end": 1.0, "time.dt_max": 5e-3,
+                "gravity": [0.0, 0.0, 0.0]}, [], build_patch),
+        _scene("elliptical_drop2d", 2, "elliptical drop, R = 1 m, A = 100/s (Monaghan 1994)",
+               {"radius": 1.0, "strain_rate": 100.0},
+               {"particles.spacing": 0.025, "time.t_end": 0.0076, "time.dt_max": 1e-4,
+                "gravity": [0.0, 0.0]}, [], build_drop),
+        _scene("hydrostatic2d", 2, "still water in a tank, H = 0.2 m (paper sec. 4.1.3)",
+               {"width": 0.2, "depth": 0.2},
+               {"particles.spacing": 0.005, "time.t_end": 1.0, "time.dt_max": 1e-3,
+                "gravity": [0.0, -9.8]}, ["gravity", "walls"], build_tank),
+        _scene("hydrostatic3d", 3, "still water in a square tank, H = 0.2 m",
+               {"width": 0.1, "depth": 0.2},
+               {"particles.spacing": 0.01, "time.t_end": 0.5, "time.dt_max": 1e-3,
+                "gravity": [0.0, -9.8, 0.0]}, ["gravity", "walls"], build_tank),
+        _scene("dambreak2d", 2, "collapsing water column 0.2 x 0.4 m in a 0.8 m tank",
+               {"column_width": 0.2, "column_height": 0.4, "tank_length": 0.8, "tank_height": 0.6},
+               {"particles.spacing": 0.01, "time.t_end": 0.5, "time.dt_max": 1e-3,
+                "gravity": [0.0, -9.8]}, ["gravity", "viscosity", "walls"], build_tank),
+        _scene("dambreak3d", 3, "collapsing water column 0.2 x 0.4 x 0.1 m in a 0.8 m tank",
+               {"column_width": 0.2, "column_height": 0.4, "tank_length": 0.8, "tank_height": 0.6,
+                "tank_depth": 0.1},
+               {"particles.spacing": 0.02, "time.t_end": 0.5, "time.dt_max": 1e-3,
+                "gravity": [0.0, -9.8, 0.0]}, ["gravity", "viscosity", "walls"], build_tank),
+    ]
+}
