@@ -123,15 +123,19 @@ def _probe_particle(i):
 
 
 def _semi_axes(s, n0):
-    """Semi-axes of the ellipse with the fluid's second moments: a = 2 sqrt(lambda_max)."""
+    """Semi-axes of a 2D drop: the largest distance of a fluid particle from the centroid along
+    each principal axis of the particles' second-moment matrix.  For the exact (affine) drop
+    flow the particle starting at (R, 0) stays at the tip, so this is exact at t = 0 and for
+    the exact solution at any t."""
     m = s.active & (s.kind == FLUID)
     w = m.astype(s.position.dtype)
     c = jnp.sum(s.position * w[:, None], 0) / jnp.sum(w)
     x = (s.position - c) * w[:, None]
     cov = x.T @ x / jnp.sum(w)
-    tr, det = cov[0, 0] + cov[1, 1], cov[0, 0] * cov[1, 1] - cov[0, 1] ** 2
-    disc = jnp.sqrt(jnp.maximum(tr * tr / 4 - det, 0.0))
-    return 2 * jnp.sqrt(tr / 2 + disc), 2 * jnp.sqrt(jnp.maximum(tr / 2 - disc, 0.0))
+    theta = 0.5 * jnp.arctan2(2 * cov[0, 1], cov[0, 0] - cov[1, 1])  # major-axis angle
+    e1 = jnp.stack([jnp.cos(theta), jnp.sin(theta)])
+    e2 = jnp.stack([-jnp.sin(theta), jnp.cos(theta)])
+    return jnp.max(jnp.abs(x @ e1) * w), jnp.max(jnp.abs(x @ e2) * w)
 
 
 def build_patch(cfg, scene: Scene):
