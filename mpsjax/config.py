@@ -89,9 +89,20 @@ def _merge(base, over, prefix=""):
 def parse_value(text: str):
     """A --set value: YAML scalars and lists (1e-3, true, [0, -9.8], MPS-IL-GM-BK)."""
     try:
-        return yaml.safe_load(text)
+        v = yaml.safe_load(text)
     except yaml.YAMLError:
         return text
+    return _as_number(v)
+
+
+def _as_number(v):
+    """YAML 1.1 reads '1e-6' as a string; accept it as the number it obviously is."""
+    if isinstance(v, str):
+        try:
+            return float(v)
+        except ValueError:
+            return v
+    return v
 
 
 def apply_set(cfg: dict, assignment: str) -> dict:
@@ -148,7 +159,7 @@ def _num(cfg, key, lo=None, hi=None, lo_open=False, hi_open=False, allow_none=Fa
     node = cfg
     for part in sec.split(".") if sec else []:
         node = node[part]
-    v = node[k]
+    v = node[k] = _as_number(node[k])
     if v is None and allow_none:
         return
     if isinstance(v, bool) or not isinstance(v, (int, float)):

@@ -1,0 +1,85 @@
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _mpsjax(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "mpsjax.cli", *args], capture_output=True,
+                          text=True, cwd=cwd or ROOT, env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
+
+
+def test_run_writes_summary_and_probes(tmp_path):
+    out = tmp_path / "run"
+    r = _mpsjax("run", "configs/swirl2d.yaml", "--out", str(out), "--set", "particles.spacing=0.1",
+                "--set", "time.t_end=0.02", "--set", "scheme=MPS-IL-GM-BK", "--quiet")
+    assert r.returncode == 0, r.stderr
+    s = json.loads((out / "summary.json").read_text())
+    for k in ("status", "reason", "t_reached", "steps", "n_particles", "scheme", "wall_time_s",
+              "compile_time_s", "cg_iterations_mean", "cg_iterations_max", "max_abs_pressure"):
+        assert k in s, k
+    assert s["status"] == "completed" and s["scheme"] == "MPS-IL-GM-BK"
+    assert s["t_reached"] == pytest.approx(0.02) and s["n_particles"] == 121
+    rows = list(csv.DictReader((out / "probes.csv").open()))
+    assert {"time", "p_centre", "n_ratio_centre"} <= set(rows[0])
+    assert len(rows) == s["steps"]
+    assert float(rows[-1]["time"]) == pytest.approx(0.02)
+    assert (out / "config.yaml").exists()
+
+
+def test_diverged_run_exits_nonzero_with_reason(tmp_path):
+    out = tmp_path / "div"
+    r = _mpsjax("run", "configs/swirl2d.yaml", "--out", str(out), "--set", "particles.spacing=0.1",
+                "--set", "time.t_end=0.05", "--set", "divergence.pressure_factor=1e-6", "--quiet")
+    assert r.returncode == 1
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "diverged" and "pressure" in s["reason"]
+    assert s["t_reached"] < 0.05
+
+
+@pytest.mark.parametrize("args,key", [
+    (["--set", "particles.spacing=-0.01"], "particles.spacing"),
+    (["--set", "time.courant=1.5"], "time.courant"),
+    (["--set", "scheme=MPS-HL-IL"], "scheme"),
+    (["--set", "scheme=MPS-QQ"], "scheme"),
+    (["--set", "precision=float16"], "precision"),
+    (["--set", "anticlustering.alpah=1"], "anticlustering.alpah"),
+    (["--set", "pressure.tolerance=abc"], "pressure.tolerance"),
+    (["--set", "time.t_end=0"], "time.t_end"),
+    (["--set", "effects=[walls]"], "effects"),
+    (["--set", "gravity=[0, 0, -9.8]"], "gravity"),
+    (["--set", "geometry.lenght=2"], "geometry.lenght"),
+    (["--set", "nosuchkey=1"], "nosuchkey"),
+    (["--set", "time.chunk=2.5"], "time.chunk"),
+])
+def test_bad_settings_exit_2_naming_the_key(tmp_path, args, key):
+    r = _mpsjax("check", "configs/swirl2d.yaml", *args)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert key in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_unknown_key_suggests(tmp_path):
+    r = _mpsjax("check", "configs/swirl2d.yaml", "--set", "anticlustering.alpah=1")
+    assert "did you mean 'alpha'" in r.stderr
+
+
+def test_missing_file_and_unknown_scene(tmp_path):
+    r = _mpsjax("check", str(tmp_path / "nope.yaml"))
+    assert r.returncode == 2 and "not found" in r.stderr
+    (tmp_path / "c.yaml").write_text("scene: swril2d\n")
+    r = _mpsjax("check", str(tmp_path / "c.yaml"))
+    assert r.returncode == 2 and "did you mean 'swirl2d'" in r.stderr
+
+
+def test_scenes_lists_all():
+    r = _mpsjax("scenes")
+    assert r.returncode == 0
+    for name in ("hydrostatic2d", "hydrostatic3d", "swirl2d", "swirl3d", "extrude3d",
+                 "elliptical_drop2d", "dambreak2d", "dambreak3d"):
+        assert name in r.stdout
