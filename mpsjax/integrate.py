@@ -80,11 +80,12 @@ def make_chunk(model: Model, limits: Limits, probes: Dict[str, Callable], length
         s = c.state
         dt, dt_courant, umax = time_step(model, params, s, limits.t_end)
         act = s.active
-        margin = 2.0 * dt * umax + 1e-12
+        # the list is used at r^n and at r* = r^n + dt u*: keep room for dt |u*| (u* may exceed
+        # u^n by the explicit forces: 25% spare), and check r* afterwards
+        margin = 1.25 * dt * umax
         nbrs = neighbors.update(c.nbrs, s.position, act, margin=margin)
-        new, info = step(params, s, nbrs.idx, dt)
-        valid = neighbors.still_valid(nbrs, info.position_star, act) & \
-            neighbors.still_valid(nbrs, new.position, act)
+        new, info = step(params, s, nbrs.idx, dt, nbrs.tight_capacity)
+        valid = neighbors.still_valid(nbrs, info.position_star, act)
         fluid = new.active & (new.kind == FLUID)
         finite = (jnp.all(jnp.isfinite(new.position)) & jnp.all(jnp.isfinite(new.velocity))
                   & jnp.all(jnp.isfinite(new.pressure)))
@@ -98,7 +99,7 @@ def make_chunk(model: Model, limits: Limits, probes: Dict[str, Callable], length
             code = jnp.where(cond, k, code)
         code = jnp.where((code == RUNNING) & (new.time >= limits.t_end - eps_t), DONE, code)
         code = jnp.where(~valid, REDO_SKIN, code)
-        code = jnp.where(nbrs.overflow, REDO_OVERFLOW, code)
+        code = jnp.where(nbrs.overflow | info.overflow, REDO_OVERFLOW, code)
         it = info.solve.iterations
         nc = Carry(new, nbrs, code, c.steps + 1, c.cg_sum + it, jnp.maximum(c.cg_max, it),
                    jnp.maximum(c.p_absmax, pmax))
@@ -154,7 +155,8 @@ def simulate(model: Model, params, state: State, limits: Limits, probes, chunk_l
     compiled = {}
     reallocs = 0
     while True:
-        key = (carry.nbrs.capacity, carry.nbrs.bucket_capacity, carry.nbrs.skin)
+        key = (carry.nbrs.capacity, carry.nbrs.bucket_capacity, carry.nbrs.skin,
+               carry.nbrs.tight_capacity)
         if key not in compiled:  # ahead-of-time compile, so compile time is measured apart
             tc = _time.perf_counter()
             compiled[key] = chunk.lower(params, carry).compile()

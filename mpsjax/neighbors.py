@@ -40,6 +40,7 @@ class NeighborList:
     capacity: int = dataclasses.field(metadata=dict(static=True))
     bucket_capacity: int = dataclasses.field(metadata=dict(static=True))
     table_size: int = dataclasses.field(metadata=dict(static=True))
+    tight_capacity: int = dataclasses.field(metadata=dict(static=True))  # see operators.compact
     backend: str = dataclasses.field(metadata=dict(static=True))
 
 
@@ -47,11 +48,38 @@ def _cells(position, cell_size):
     return jnp.floor(position / cell_size).astype(jnp.int32)
 
 
+def _mix(h):
+    h = (h ^ (h >> 16)) * jnp.uint32(0x45D9F3B)
+    h = (h ^ (h >> 16)) * jnp.uint32(0x45D9F3B)
+    return h ^ (h >> 16)
+
+
 def _hash(cells, table_size):
+    """Hash of integer cell coordinates: each coordinate is folded into an avalanche mix in turn,
+    so distinct nearby cells spread over the whole (power-of-two) table."""
     h = jnp.zeros(cells.shape[:-1], jnp.uint32)
     for a in range(cells.shape[-1]):
-        h = h ^ (cells[..., a].astype(jnp.uint32) * jnp.uint32(_PRIMES[a]))
+        h = _mix(h * jnp.uint32(_PRIMES[a]) + cells[..., a].astype(jnp.uint32) + jnp.uint32(0x9E3779B9))
     return (h % jnp.uint32(table_size)).astype(jnp.int32)
+
+
+def _inclusive_rank(ok):
+    """Inclusive running count of ``ok`` (N, C, B) over the flattened (C, B) axis, as two small
+    triangular matmuls (XLA's cumsum on CPU is far slower for rows of ~10^3 entries)."""
+    c, b = ok.shape[1], ok.shape[2]
+    o = ok.astype(jnp.float32)
+    inner = o @ jnp.triu(jnp.ones((b, b), jnp.float32))              # within a cell
+    tot = inner[:, :, -1]
+    before = tot @ jnp.triu(jnp.ones((c, c), jnp.float32), k=1)       # cells before this one
+    return (inner + before[:, :, None]).astype(jnp.int32)
+
+
+def _cell_key(cells):
+    """Exact scalar key of integer cell coordinates (|c| < 2^20 per axis), for equality tests."""
+    k = jnp.zeros(cells.shape[:-1], jnp.int64)
+    for a in range(cells.shape[-1]):
+        k = k * (1 << 21) + (cells[..., a].astype(jnp.int64) + (1 << 20))
+    return k
 
 
 def _build_hash(position, active, cutoff, capacity, bucket_capacity, table_size):
@@ -71,19 +99,27 @@ def _build_hash(position, active, cutoff, capacity, bucket_capacity, table_size)
     pos_in_sorted = start[hb][..., None] + slot                                       # (N, 3^d, B)
     in_bucket = slot < count[hb][..., None]
     cand = order[jnp.clip(pos_in_sorted, 0, n - 1)]
-    same_cell = jnp.all(cells[cand] == ncell[:, :, None, :], axis=-1)  # drop hash collisions
-    dx = position[cand] - position[:, None, None, :]
-    close = jnp.sum(dx * dx, axis=-1) < cutoff * cutoff
+    key = _cell_key(cells)
+    same_cell = key[cand] == _cell_key(ncell)[:, :, None]  # drop hash collisions
+    d2 = 0.0
+    for a in range(d):  # one component at a time: fast scalar gathers
+        xa = position[:, a]
+        d2 = d2 + (xa[cand] - xa[:, None, None]) ** 2
+    close = d2 < cutoff * cutoff
     me = jnp.arange(n)[:, None, None]
     ok = in_bucket & same_cell & close & (cand != me) & active[:, None, None] & active[cand]
+    rank = _inclusive_rank(ok).reshape(n, -1) - 1
     ok = ok.reshape(n, -1)
     cand = cand.reshape(n, -1)
-    rank = jnp.cumsum(ok, axis=1) - 1
-    counts = jnp.sum(ok, axis=1)
-    target = jnp.where(ok & (rank < capacity), rank, capacity)  # overflowing entries dropped
-    idx = jnp.full((n, capacity + 1), n, jnp.int32)
-    idx = idx.at[jnp.arange(n)[:, None], target].set(jnp.where(ok, cand, n).astype(jnp.int32))
-    return idx[:, :capacity], jnp.max(counts).astype(jnp.int32), jnp.max(count).astype(jnp.int32)
+    counts = rank[:, -1] + 1
+    # scatter into a flat array: valid targets are unique, the rest fall off the end
+    lin = jnp.where(ok & (rank < capacity), jnp.arange(n)[:, None] * capacity + rank, n * capacity)
+    idx = jnp.full((n * capacity,), n, jnp.int32).at[lin.reshape(-1)].set(
+        cand.reshape(-1).astype(jnp.int32), mode="drop", unique_indices=True).reshape(n, capacity)
+    return idx, jnp.max(counts).astype(jnp.int32), jnp.max(count).astype(jnp.int32)
+
+
+_build_hash_jit = jax.jit(_build_hash, static_argnums=(2, 3, 4, 5))
 
 
 def _rebuild(nbrs: NeighborList, position, active) -> NeighborList:
@@ -125,22 +161,30 @@ def allocate(position, active, r_search, skin, capacity_factor=1.5, backend="has
     n, d = position.shape
     cutoff = float(r_search + skin)
     n_active = max(int(np.sum(np.asarray(active))), 1)
-    table = 1 << max(4, math.ceil(math.log2(2 * n_active)))
+    table = 1 << max(4, math.ceil(math.log2(8 * n_active)))
     # exact measurement with generous capacities, then spare room on top
     hashes = np.asarray(_hash(_cells(position, cutoff), table))[np.asarray(active)]
     probe_b = int(np.max(np.bincount(hashes, minlength=1)))
-    _, mc, mb = _build_hash(position, active, cutoff, max(1, 3 ** d * probe_b), probe_b, table)
+    idx, mc, mb = _build_hash_jit(position, active, cutoff, max(1, 3 ** d * probe_b), probe_b, table)
     mc, mb = int(mc), int(mb)
+    # neighbours within r_search only (no skin): the per-step compacted lists
+    jj = np.asarray(idx)
+    valid = jj < n
+    pos = np.asarray(position)
+    dist = np.linalg.norm(pos[np.where(valid, jj, 0)] - pos[:, None, :], axis=-1)
+    mt = int(np.max(np.sum(valid & (dist < r_search), axis=1), initial=0))
     cap = max(4, math.ceil(mc * capacity_factor))
     bcap = max(4, math.ceil(mb * capacity_factor))
+    tcap = max(4, math.ceil(mt * capacity_factor))
     if min_capacity is not None:
         cap, bcap = max(cap, min_capacity[0]), max(bcap, min_capacity[1])
+        tcap = max(tcap, min_capacity[2])
     nbrs = NeighborList(
         idx=jnp.full((n, cap), n, jnp.int32), reference=position, overflow=jnp.asarray(False),
         rebuilds=jnp.asarray(0, jnp.int32), max_count=jnp.asarray(0, jnp.int32),
         max_bucket=jnp.asarray(0, jnp.int32), cutoff=cutoff, skin=float(skin), capacity=cap,
-        bucket_capacity=bcap, table_size=table, backend=backend)
-    return _rebuild(nbrs, position, active)
+        bucket_capacity=bcap, table_size=table, tight_capacity=min(tcap, cap), backend=backend)
+    return jax.jit(_rebuild)(nbrs, position, active)
 
 
 def grow(nbrs: NeighborList, position, active, factor=1.5) -> NeighborList:
@@ -148,6 +192,7 @@ def grow(nbrs: NeighborList, position, active, factor=1.5) -> NeighborList:
     need_c = max(int(nbrs.max_count), nbrs.capacity)
     need_b = max(int(nbrs.max_bucket), nbrs.bucket_capacity)
     return allocate(position, active, nbrs.cutoff - nbrs.skin, nbrs.skin, backend=nbrs.backend,
-                    min_capacity=(math.ceil(need_c * factor), math.ceil(need_b * factor)))
+                    min_capacity=(math.ceil(need_c * factor), math.ceil(need_b * factor),
+                                  math.ceil(nbrs.tight_capacity * factor)))
 
 

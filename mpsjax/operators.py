@@ -26,13 +26,21 @@ class Pairs:
     valid: jax.Array  # (N, K) bool
 
 
+def take(values, idx):
+    """values[idx] for a particle array (N,) or (N, d), gathered one component at a time
+    (XLA on CPU gathers scalars an order of magnitude faster than rows)."""
+    if values.ndim == 1:
+        return values[idx]
+    return jnp.stack([values[:, a][idx] for a in range(values.shape[1])], axis=-1)
+
+
 def pairs(position, idx, active, far) -> Pairs:
     """Pair geometry for neighbour indices ``idx``; ``far`` is any length beyond every radius."""
     n = position.shape[0]
     valid = idx < n
     jj = jnp.where(valid, idx, 0)
     valid = valid & active[jj] & active[:, None]
-    rij = position[jj] - position[:, None, :]
+    rij = take(position, jj) - position[:, None, :]
     r2 = jnp.sum(rij * rij, axis=-1)
     # sqrt of a tiny floor: finite value and derivative for coincident particles
     r = jnp.sqrt(jnp.maximum(r2, jnp.finfo(position.dtype).tiny))
@@ -41,9 +49,33 @@ def pairs(position, idx, active, far) -> Pairs:
     return Pairs(j=jj, rij=rij, r=r, valid=valid)
 
 
+def compact(p: Pairs, radius, capacity, far):
+    """Keep only the pairs closer than ``radius``, packed into ``capacity`` slots per particle.
+
+    The skin list is built for r_search + skin; the step's operators (above all the CG matvec)
+    run on this tighter list.  Returns (pairs, overflow): overflow is True if some particle has
+    more than ``capacity`` such neighbours (the step must then be discarded)."""
+    n, k = p.j.shape
+    keep = p.valid & (p.r < radius)
+    rank = jax.lax.associative_scan(jnp.add, keep.astype(jnp.int32), axis=1) - 1
+    counts = rank[:, -1] + 1
+    slot = jnp.where(keep & (rank < capacity), rank, capacity)
+    rows = jnp.arange(n)[:, None]
+    src = jnp.full((n, capacity + 1), k, jnp.int32).at[rows, slot].set(
+        jnp.broadcast_to(jnp.arange(k, dtype=jnp.int32), (n, k)))[:, :capacity]
+    ok = src < k
+    src = jnp.where(ok, src, 0)
+    def pick(a):
+        return jnp.take_along_axis(a, src, axis=1)
+
+    rij = jnp.stack([pick(p.rij[..., a]) for a in range(p.rij.shape[-1])], axis=-1)
+    return Pairs(j=jnp.where(ok, pick(p.j), 0), rij=jnp.where(ok[..., None], rij, 0.0),
+                 r=jnp.where(ok, pick(p.r), far), valid=ok), jnp.max(counts) > capacity
+
+
 def gather(values, p: Pairs):
     """values[j] for every pair slot (values has leading particle axis)."""
-    return values[p.j]
+    return take(values, p.j)
 
 
 def number_density(p: Pairs, kernel: Kernel, re, mask=None):

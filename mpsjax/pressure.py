@@ -87,7 +87,7 @@ def make_operator(a, j, unknown):
     aj = jnp.where(unknown[j], a, 0.0)
 
     def matvec(x):
-        off = jnp.sum(aj * x[j], axis=1)
+        off = jnp.sum(aj * x[j], axis=1)  # scalar gather
         return jnp.where(unknown, diag * x - off, x)
 
     minv = jnp.where(unknown & (diag > 0), 1.0 / jnp.where(diag > 0, diag, 1.0), 1.0)

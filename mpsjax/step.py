@@ -25,10 +25,14 @@ from .state import B_INTERNAL, B_SURFACE, B_WALL, DUMMY, FLUID, State
 class StepInfo:
     solve: pressure.SolveInfo
     position_star: jax.Array
+    overflow: jax.Array       # the compacted neighbour lists ran out of slots
 
 
 def make_step(model: Model):
-    """Return ``step(params, state, idx, dt) -> (state, StepInfo)`` for ``model``."""
+    """Return ``step(params, state, idx, dt, tight_capacity) -> (state, StepInfo)``.
+
+    ``idx`` is the skin neighbour list; the step compacts it to the pairs within r_search at r^n
+    and at r* (``tight_capacity`` slots, static) before any operator runs."""
     scheme = model.scheme
     kernel = model.kernel
     effect_fns = [EFFECTS[name] for name in model.effects if name in EFFECTS]
@@ -37,14 +41,16 @@ def make_step(model: Model):
     lc_n = model.lc_n
     reference = "min" if scheme.gradient == "gm" else "self"
 
-    def step(params, state: State, idx, dt):
+    def step(params, state: State, idx, dt, tight_capacity=None):
+        cap = idx.shape[1] if tight_capacity is None else tight_capacity
         x, u = state.position, state.velocity
         fluid = state.active & (state.kind == FLUID)
         carries_p = state.active & (state.kind != DUMMY)
         rho = params["density"]
 
         # 1. explicit part
-        p0 = op.pairs(x, idx, state.active, model.far)
+        p0, over0 = op.compact(op.pairs(x, idx, state.active, model.far), model.r_search, cap,
+                               model.far)
         u_star = u
         if effect_fns:
             acc = sum(f(model, params, state, p0, dt) for f in effect_fns)
@@ -52,7 +58,8 @@ def make_step(model: Model):
         x_star = jnp.where(fluid[:, None], x + dt * u_star, x)
 
         # 2. pressure Poisson equation at r*
-        p1 = op.pairs(x_star, idx, state.active, model.far)
+        p1, over1 = op.compact(op.pairs(x_star, idx, state.active, model.far), model.r_search,
+                               cap, model.far)
         pm = p1.valid & carries_p[:, None] & carries_p[p1.j]
         n_star = op.number_density(p1, kernel, model.re_n)
         surface = op.free_surface(n_star, lc_n.n0, model.surface_threshold) & carries_p
@@ -84,6 +91,6 @@ def make_step(model: Model):
         new = state.replace(position=x_new, velocity=u_new, pressure=p, number_density=n_star,
                             flag=flag.astype(jnp.int32), time=state.time + dt,
                             dt=jnp.asarray(dt, state.time.dtype))
-        return new, StepInfo(solve=info, position_star=x_star)
+        return new, StepInfo(solve=info, position_star=x_star, overflow=over0 | over1)
 
     return step

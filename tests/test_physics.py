@@ -1,0 +1,77 @@
+"""Validation against exact solutions and the stability suite (marked heavy; run by `make test`)."""
+import numpy as np
+import pytest
+
+import mpsjax
+from mpsjax.references import elliptical_drop
+
+heavy = pytest.mark.heavy
+
+
+def run(scene, *overrides):
+    cfg = mpsjax.load_config(data={"scene": scene}, overrides=list(overrides))
+    b = mpsjax.build(cfg)
+    return b, mpsjax.simulate(b)
+
+
+@pytest.mark.parametrize("scheme", ["MPS-HS-HL-ECS-GC-OK-AC", "MPS-HS-HL-ECS-GC-BK-AC"])
+def test_swirl2d_first_pressure_solve(scheme):
+    """Initial centre pressure -0.14734 rho omega^2 L^2 within 5% (l0 = 25 mm, 1681 particles)."""
+    b, r = run("swirl2d", f"scheme={scheme}", "time.t_end=1e-3")
+    assert b.state.n == 1681
+    exact = -0.14734 * 1000 * 10.0**2 * 1.0**2
+    assert r.rows["p_centre"][0] == pytest.approx(exact, rel=0.05)
+    assert r.rows["n_ratio_centre"][0] == pytest.approx(1.0, abs=1e-3)
+
+
+@heavy
+def test_hydrostatic2d_bottom_pressure():
+    """H = 0.2 m, l0 = 5 mm: time-averaged bottom pressure after settling within 3% of rho g H."""
+    b, r = run("hydrostatic2d")
+    assert r.status == "completed"
+    t, p = r.rows["time"], r.rows["p_bottom"]
+    mean = p[t > 0.5].mean()
+    assert mean == pytest.approx(1000 * 9.8 * 0.2, rel=0.03)
+    # the water stays in the tank and at rest on average
+    assert float(np.max(np.asarray(r.state.position)[np.asarray(r.state.fluid), 1])) < 0.21
+
+
+@heavy
+def test_elliptical_drop_semi_axis():
+    b, r = run("elliptical_drop2d")
+    assert r.status == "completed"
+    a_exact, _ = elliptical_drop(0.0076, 1.0, 100.0)
+    assert a_exact == pytest.approx(1.9445, abs=1e-4)
+    assert r.rows["semi_major"][-1] == pytest.approx(a_exact, rel=0.01)
+
+
+@heavy
+def test_swirl3d_case4_completes():
+    b, r = run("swirl3d", "scheme=MPS-HS-HL-ECS-GC-BK-AC")
+    assert b.state.n == 9261
+    assert r.status == "completed", r.reason
+    assert float(r.state.time) == pytest.approx(0.5)
+
+
+STABILITY = [
+    ("extrude3d", ["scheme=MPS-HS-HL-ECS-GC-BK-AC"], 2e4, (0.7, 1.5)),
+    ("swirl2d", ["scheme=MPS-HS-HL-ECS-GC-OK-AC", "particles.spacing=0.05"], 3e4, (0.7, 1.5)),
+    ("dambreak2d", ["scheme=MPS-HS-HL-ECS-GC-BK-AC"], 2e5, None),
+]
+
+
+@heavy
+@pytest.mark.parametrize("precision", ["float64", "float32"])
+@pytest.mark.parametrize("scene,overrides,p_bound,n_bounds", STABILITY,
+                         ids=[s[0] for s in STABILITY])
+def test_stability_suite(scene, overrides, p_bound, n_bounds, precision):
+    b, r = run(scene, *overrides, f"precision={precision}")
+    assert r.status == "completed", r.reason
+    assert r.state.position.dtype == np.dtype(precision)
+    assert r.max_abs_pressure < p_bound
+    if n_bounds is not None:
+        n = r.rows["n_ratio_centre"]
+        assert n_bounds[0] < n.min() and n.max() < n_bounds[1]
+    if scene == "dambreak2d":
+        # past the first impact on the far wall (x = 0.8 m)
+        assert r.rows["front"].max() > 0.79
