@@ -145,7 +145,8 @@ def write_outputs(out_dir, b: Built, res: Result) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     s = summary(b, res)
     _atomic_write(out / "summary.json", json.dumps(s, indent=2))
-    cols = ["time", *b.probes.keys(), "dt", "cg_iterations", "cg_residual", "u_max"]
+    cols = ["time", *b.probes.keys(), "dt", "cg_iterations", "cg_residual", "u_max", "p_abs_max",
+            "n_ratio_max"]
     every = int(b.config["output"]["probe_every"])
     buf = io.StringIO()
     w = csv.writer(buf)

@@ -104,7 +104,8 @@ def make_chunk(model: Model, limits: Limits, probes: Dict[str, Callable], length
         nc = Carry(new, nbrs, code, c.steps + 1, c.cg_sum + it, jnp.maximum(c.cg_max, it),
                    jnp.maximum(c.p_absmax, pmax))
         row = dict(time=new.time, dt=dt, cg_iterations=it, cg_residual=info.solve.residual,
-                   u_max=u_new, **{k: probes[k](new, n0) for k in names})
+                   u_max=u_new, p_abs_max=pmax, n_ratio_max=nmax,
+                   **{k: probes[k](new, n0) for k in names})
         return nc, row
 
     def body(params, c: Carry, _):

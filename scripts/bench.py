@@ -1,0 +1,75 @@
+#!/usr/bin/env python
+"""Speed benchmark: per scene and scheme, particles, steps, wall time per step after compile,
+particle-steps/s, CG iterations per step, compile time and peak memory.  Each case runs in its
+own process (clean peak RSS).  Prints a markdown table; targets in docs/benchmarks.md.
+
+    .venv/bin/python scripts/bench.py [--quick]
+"""
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+
+CASES = [
+    # (scene, overrides)
+    ("swirl2d", ["scheme=MPS-HS-HL-ECS-GC-OK-AC", "time.t_end=0.1"]),
+    ("swirl3d", ["scheme=MPS-HS-HL-ECS-GC-BK-AC", "time.t_end=0.1"]),
+    ("elliptical_drop2d", ["scheme=MPS-HS-HL-ECS-GC-OK-AC"]),
+    ("hydrostatic2d", ["time.t_end=0.2"]),
+    ("dambreak2d", ["time.t_end=0.2"]),
+]
+
+CHILD = r"""
+import json, resource, sys, time
+sys.path.insert(0, ".")
+import mpsjax
+from mpsjax.api import summary
+cfg = mpsjax.load_config(data={"scene": sys.argv[1]}, overrides=sys.argv[2:])
+b = mpsjax.build(cfg)
+r = mpsjax.simulate(b)
+s = summary(b, r)
+s["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+if "semi_major" in r.rows:
+    s["semi_major_err"] = abs(r.rows["semi_major"][-1] / b.scene.exact["semi_major_end"] - 1)
+print("RESULT " + json.dumps(s))
+"""
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true", help="shorter runs")
+    args = ap.parse_args()
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    rows = []
+    for scene, ov in CASES:
+        if args.quick:
+            ov = [o if not o.startswith("time.t_end") else "time.t_end=0.02" for o in ov]
+        p = subprocess.run([sys.executable, "-c", CHILD, scene, *ov], cwd=root, capture_output=True,
+                           text=True)
+        line = [l for l in p.stdout.splitlines() if l.startswith("RESULT ")]
+        if not line:
+            print(f"{scene}: failed\n{p.stderr[-2000:]}", file=sys.stderr)
+            continue
+        s = json.loads(line[0][7:])
+        rows.append(s)
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, {platform.platform()}, "
+          f"jax {rows[0]['jax_version'] if rows else '?'}, device {rows[0]['device'] if rows else '?'}")
+    print()
+    print("| scene | scheme | precision | particles | steps | status | ms/step | particle-steps/s "
+          "| CG it/step | compile s | peak RSS MB | note |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for s in rows:
+        ms = 1e3 * s["wall_time_s"] / max(s["steps"], 1)
+        note = ""
+        if "semi_major_err" in s:
+            note = f"semi-major error {100 * s['semi_major_err']:.2f}%, wall {s['wall_time_s']:.1f} s"
+        print(f"| {s['scene']} | {s['scheme']} | {s['precision']} | {s['n_particles']} | {s['steps']} "
+              f"| {s['status']} | {ms:.1f} | {s['particle_steps_per_s']:.0f} "
+              f"| {s['cg_iterations_mean']:.1f} | {s['compile_time_s']:.1f} | {s['peak_rss_mb']:.0f} "
+              f"| {note} |")
+
+
+if __name__ == "__main__":
+    main()
