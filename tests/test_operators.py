@@ -130,3 +130,4 @@ def test_number_density_lattice_n0():
         n = np.asarray(op.number_density(p, k, re))
         c = np.argmin(np.sum(x**2, 1))
         assert n[c] == pytest.approx(lc.n0, rel=1e-12)
+
