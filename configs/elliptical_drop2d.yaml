@@ -5,6 +5,9 @@ particles:
   spacing: 0.025                      # ~5000 particles
 time:
   t_end: 0.0076
+anticlustering:
+  alpha: 1.0                          # AC fights the drop's physical compression along y:
+                                      # alpha = 3 gives +1.0% semi-major error, alpha = 1 -0.4%
 geometry:
   radius: 1.0
   strain_rate: 100.0

@@ -8,7 +8,7 @@ time:
   t_end: 0.5
   courant: 0.2
 anticlustering:
-  alpha: 1.0
+  alpha: 3.0
   beta: 2.0
   sound_speed: 70.7                   # 10 x the corner speed omega L / sqrt(2)
 pressure:

@@ -45,7 +45,7 @@ DEFAULTS = {
         "normalisation": "lattice",  # lattice | paper (docs/method_notes.md)
     },
     "anticlustering": {
-        "alpha": 1.0,
+        "alpha": 3.0,                # alpha = 1 lets swirl3d Case 4 diverge at 0.42 s (docs)
         "beta": 2.0,
         "sound_speed": None,         # c_s [m/s]; None = 10 x the scene's velocity scale
         "distance_ratio": 0.99,      # the 0.99 l0 switch of eq. 18

@@ -1,4 +1,6 @@
 """Validation against exact solutions and the stability suite (marked heavy; run by `make test`)."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -8,8 +10,12 @@ from mpsjax.references import elliptical_drop
 heavy = pytest.mark.heavy
 
 
+ROOT = Path(__file__).resolve().parents[1]
+
+
 def run(scene, *overrides):
-    cfg = mpsjax.load_config(data={"scene": scene}, overrides=list(overrides))
+    """Run the shipped config of ``scene`` with ``overrides``."""
+    cfg = mpsjax.load_config(ROOT / "configs" / f"{scene}.yaml", overrides=list(overrides))
     b = mpsjax.build(cfg)
     return b, mpsjax.simulate(b)
 
