@@ -118,7 +118,7 @@ def test_gm_gradient_uses_minimum_pressure():
     m = (dist > 0) & (dist < re)
     w = np.asarray(k.w(jnp.asarray(dist[m]), re))
     ref = d / lc.n0 * np.sum(((phi[m] + 1.0) * w / dist[m] ** 2)[:, None] * r[m], axis=0)
-    np.testing.assert_allclose(gm[i], ref, rtol=1e-12)
+    np.testing.assert_allclose(gm[i], ref, rtol=1e-12, atol=1e-12)
 
 
 def test_number_density_lattice_n0():

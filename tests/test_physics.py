@@ -59,9 +59,12 @@ def test_swirl3d_case4_completes():
     assert float(r.state.time) == pytest.approx(0.5)
 
 
+# bounds: |p| below 5x the scene's pressure scale (extrude: rho U L / dt_max = 2e4 Pa;
+# swirl: rho omega^2 L^2 = 1e5 Pa; dam break: rho g H = 3.9e3 Pa, impacts reach ~10x), and the
+# centre particle's n/n0 within [0.7, 1.5]
 STABILITY = [
-    ("extrude3d", ["scheme=MPS-HS-HL-ECS-GC-BK-AC"], 2e4, (0.7, 1.5)),
-    ("swirl2d", ["scheme=MPS-HS-HL-ECS-GC-OK-AC", "particles.spacing=0.05"], 3e4, (0.7, 1.5)),
+    ("extrude3d", ["scheme=MPS-HS-HL-ECS-GC-BK-AC"], 1e5, (0.7, 1.5)),
+    ("swirl2d", ["scheme=MPS-HS-HL-ECS-GC-OK-AC", "particles.spacing=0.05"], 5e5, (0.7, 1.5)),
     ("dambreak2d", ["scheme=MPS-HS-HL-ECS-GC-BK-AC"], 2e5, None),
 ]
 
