@@ -16,7 +16,7 @@ CASES = [
     # (scene, overrides)
     ("swirl2d", ["scheme=MPS-HS-HL-ECS-GC-OK-AC", "time.t_end=0.1"]),
     ("swirl3d", ["scheme=MPS-HS-HL-ECS-GC-BK-AC", "time.t_end=0.1"]),
-    ("elliptical_drop2d", ["scheme=MPS-HS-HL-ECS-GC-OK-AC"]),
+    ("elliptical_drop2d", []),
     ("hydrostatic2d", ["time.t_end=0.2"]),
     ("dambreak2d", ["time.t_end=0.2"]),
 ]
@@ -26,7 +26,7 @@ import json, resource, sys, time
 sys.path.insert(0, ".")
 import mpsjax
 from mpsjax.api import summary
-cfg = mpsjax.load_config(data={"scene": sys.argv[1]}, overrides=sys.argv[2:])
+cfg = mpsjax.load_config(f"configs/{sys.argv[1]}.yaml", overrides=sys.argv[2:])
 b = mpsjax.build(cfg)
 r = mpsjax.simulate(b)
 s = summary(b, r)
