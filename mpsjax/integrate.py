@@ -55,8 +55,8 @@ def init_carry(state, nbrs) -> Carry:
 
 
 def time_step(model: Model, params, state: State, t_end):
-    """dt = min(courant l0/|u|max, viscous_number l0^2/nu, dt_max, t_end - t); also returns the
-    Courant value before clipping, for the dt_min check."""
+    """dt = min(courant l0/|u|max, viscous_number l0^2/nu, dt_max), the last two steps sharing
+    the remainder to t_end; also returns the Courant value before clipping (dt_min check)."""
     fluid = state.active & (state.kind == FLUID)
     umax = jnp.sqrt(jnp.max(jnp.where(fluid, jnp.sum(state.velocity**2, -1), 0.0)))
     tiny = jnp.finfo(state.velocity.dtype).tiny
@@ -65,7 +65,11 @@ def time_step(model: Model, params, state: State, t_end):
     dt_v = jnp.where(nu > 0, model.viscous_number * model.spacing**2 / jnp.where(nu > 0, nu, 1.0),
                      jnp.inf)
     dt = jnp.minimum(jnp.minimum(dt_c, dt_v), model.dt_max)
-    dt = jnp.minimum(dt, t_end - state.time)
+    # reach t_end without a sliver of a last step (the projection's pressure scales with 1/dt
+    # times the divergence left in u*, so a tiny last step gives a spurious pressure spike):
+    # the last two steps share the remainder when it is less than 2 dt
+    rem = t_end - state.time
+    dt = jnp.where(rem <= dt, rem, jnp.where(rem < 2 * dt, 0.5 * rem, dt))
     return dt, jnp.minimum(dt_c, dt_v), umax
 
 

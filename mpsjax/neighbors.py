@@ -111,7 +111,7 @@ def _build_hash(position, active, cutoff, capacity, bucket_capacity, table_size)
     rank = _inclusive_rank(ok).reshape(n, -1) - 1
     ok = ok.reshape(n, -1)
     cand = cand.reshape(n, -1)
-    counts = rank[:, -1] + 1
+    counts = jnp.sum(ok, axis=1)
     # scatter into a flat array: valid targets are unique, the rest fall off the end
     lin = jnp.where(ok & (rank < capacity), jnp.arange(n)[:, None] * capacity + rank, n * capacity)
     idx = jnp.full((n * capacity,), n, jnp.int32).at[lin.reshape(-1)].set(

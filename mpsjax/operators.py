@@ -57,16 +57,16 @@ def compact(p: Pairs, radius, capacity, far):
     more than ``capacity`` such neighbours (the step must then be discarded)."""
     n, k = p.j.shape
     keep = p.valid & (p.r < radius)
-    rank = jax.lax.associative_scan(jnp.add, keep.astype(jnp.int32), axis=1) - 1
-    counts = rank[:, -1] + 1
-    slot = jnp.where(keep & (rank < capacity), rank, capacity)
-    rows = jnp.arange(n)[:, None]
-    src = jnp.full((n, capacity + 1), k, jnp.int32).at[rows, slot].set(
-        jnp.broadcast_to(jnp.arange(k, dtype=jnp.int32), (n, k)))[:, :capacity]
-    ok = src < k
+    rank = jnp.cumsum(keep, axis=1, dtype=jnp.int32) - 1
+    counts = jnp.sum(keep, axis=1)  # not rank[:, -1]: that makes XLA fuse the scan twice
+    lin = jnp.where(keep & (rank < capacity), jnp.arange(n)[:, None] * capacity + rank, n * capacity)
+    src = jnp.full((n * capacity,), n * k, jnp.int32).at[lin.reshape(-1)].set(
+        jnp.arange(n * k, dtype=jnp.int32), mode="drop", unique_indices=True).reshape(n, capacity)
+    ok = src < n * k
     src = jnp.where(ok, src, 0)
-    def pick(a):
-        return jnp.take_along_axis(a, src, axis=1)
+
+    def pick(a):  # flat scalar gathers
+        return a.reshape(-1)[src]
 
     rij = jnp.stack([pick(p.rij[..., a]) for a in range(p.rij.shape[-1])], axis=-1)
     return Pairs(j=jnp.where(ok, pick(p.j), 0), rij=jnp.where(ok[..., None], rij, 0.0),
@@ -166,12 +166,29 @@ def correction_matrix(p: Pairs, kernel: Kernel, re, mask, det_min):
     m = jnp.einsum("nk,nka,nkb->nab", w, e, e)
     n = jnp.sum(w, axis=1)
     safe_n = jnp.where(n > 0, n, 1.0)
-    mn = m / safe_n[:, None, None]
-    det = jnp.linalg.det(d * mn)
+    adj, det_m = _adjugate_det(m)
+    det = det_m * (d / safe_n) ** d      # det(d * M / n)
     ok = (det > det_min) & (n > 0)
-    eye = jnp.eye(d, dtype=m.dtype)
-    inv = jnp.linalg.inv(jnp.where(ok[:, None, None], m, eye))
+    inv = adj / jnp.where(ok, det_m, 1.0)[:, None, None]
     return jnp.where(ok[:, None, None], inv, 0.0)
+
+
+def _adjugate_det(m):
+    """Adjugate and determinant of a batch of 2x2 or 3x3 matrices in closed form (far faster on
+    CPU than batched LU for millions of tiny matrices)."""
+    d = m.shape[-1]
+    if d == 2:
+        a, b, c, e = m[:, 0, 0], m[:, 0, 1], m[:, 1, 0], m[:, 1, 1]
+        adj = jnp.stack([jnp.stack([e, -b], -1), jnp.stack([-c, a], -1)], -2)
+        return adj, a * e - b * c
+    if d == 3:
+        cof = [[m[:, (i + 1) % 3, (j + 1) % 3] * m[:, (i + 2) % 3, (j + 2) % 3]
+                - m[:, (i + 1) % 3, (j + 2) % 3] * m[:, (i + 2) % 3, (j + 1) % 3]
+                for j in range(3)] for i in range(3)]
+        adj = jnp.stack([jnp.stack([cof[j][i] for j in range(3)], -1) for i in range(3)], -2)
+        det = m[:, 0, 0] * cof[0][0] + m[:, 0, 1] * cof[0][1] + m[:, 0, 2] * cof[0][2]
+        return adj, det
+    raise ValueError(f"correction matrix: dimension {d} not supported (2 or 3)")
 
 
 # --- Laplacians: all are  <lap phi>_i = sum_j a_ij (phi_j - phi_i)  with symmetric a_ij --------
