@@ -102,7 +102,8 @@ def simulate(cfg_or_built, progress=None) -> Result:
     return _simulate(b.model, b.params, b.state, b.limits, b.probes,
                      chunk_length=int(cfg["time"]["chunk"]),
                      skin=cfg["neighbors"]["skin"] * b.model.spacing,
-                     capacity_factor=cfg["neighbors"]["capacity_factor"], progress=progress)
+                     capacity_factor=cfg["neighbors"]["capacity_factor"], progress=progress,
+                     backend=cfg["neighbors"]["backend"])
 
 
 def summary(b: Built, res: Result) -> dict:

@@ -211,9 +211,9 @@ def validate(cfg: dict) -> None:
     _num(cfg, "anticlustering.beta", 0)
     _num(cfg, "anticlustering.sound_speed", 0, allow_none=True)
     _num(cfg, "anticlustering.distance_ratio", 0, 2, lo_open=True)
-    if cfg["neighbors"]["backend"] != "hash":
+    if cfg["neighbors"]["backend"] not in ("hash", "jax_md"):
         raise ConfigError(f"neighbors.backend: unknown backend {cfg['neighbors']['backend']!r} "
-                          "(available: hash)")
+                          "(hash | jax_md)")
     _num(cfg, "neighbors.skin", 0, 5, lo_open=True)
     _num(cfg, "neighbors.capacity_factor", 1, 10)
     _num(cfg, "divergence.pressure_factor", 0, lo_open=True)

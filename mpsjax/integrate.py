@@ -147,11 +147,12 @@ class Result:
 
 
 def simulate(model: Model, params, state: State, limits: Limits, probes, chunk_length=50,
-             skin=None, capacity_factor=1.5, progress: Optional[Callable] = None,
+             skin=None, capacity_factor=1.5, progress: Optional[Callable] = None, backend="hash",
              max_reallocations=20) -> Result:
     """Run to ``limits.t_end`` or until the divergence detector stops the run."""
     skin = 0.5 * model.spacing if skin is None else skin
-    nbrs = neighbors.allocate(state.position, state.active, model.r_search, skin, capacity_factor)
+    nbrs = neighbors.allocate(state.position, state.active, model.r_search, skin, capacity_factor,
+                              backend=backend)
     carry = init_carry(state, nbrs)
     chunk = make_chunk(model, limits, probes, chunk_length)
     rows = []
@@ -161,7 +162,8 @@ def simulate(model: Model, params, state: State, limits: Limits, probes, chunk_l
     reallocs = 0
     while True:
         key = (carry.nbrs.capacity, carry.nbrs.bucket_capacity, carry.nbrs.skin,
-               carry.nbrs.tight_capacity)
+               carry.nbrs.tight_capacity, carry.nbrs.box_size, id(carry.nbrs.md.update_fn)
+               if carry.nbrs.md is not None else None)
         if key not in compiled:  # ahead-of-time compile, so compile time is measured apart
             tc = _time.perf_counter()
             compiled[key] = chunk.lower(params, carry).compile()
@@ -178,7 +180,7 @@ def simulate(model: Model, params, state: State, limits: Limits, probes, chunk_l
                 nb = neighbors.grow(new.nbrs, s.position, s.active)
             else:
                 nb = neighbors.allocate(s.position, s.active, model.r_search,
-                                        1.5 * carry.nbrs.skin, capacity_factor)
+                                        1.5 * carry.nbrs.skin, capacity_factor, backend=backend)
             carry = dataclasses.replace(carry, nbrs=nb)
             continue
         ran = np.asarray(ran)

@@ -11,7 +11,10 @@ Backend ``hash`` (default): a cell list over an unbounded grid of cubic cells of
 stored in a spatial hash table (Teschner et al. 2003), so particles may travel arbitrarily far
 (swirl, drop, jet) without a bounding box; candidates from a hash collision are removed by
 comparing integer cell coordinates, so no pair is listed twice.
-Why not jax-md's own cell list: see docs/dependencies.md (measured there).
+Backend ``jax_md``: jax-md's dense cell list (``jax_md.partition.neighbor_list``) in a box fitted
+around the particles at allocation (with room to spread); a particle leaving the box counts as
+an overflow, so the integrator re-allocates a larger box.  It needs every slot active, and costs
+the ~8 s ``import jax_md``; measured against ``hash`` in docs/dependencies.md.
 """
 from __future__ import annotations
 
@@ -35,12 +38,16 @@ class NeighborList:
     rebuilds: jax.Array       # () int32, number of rebuilds since allocation
     max_count: jax.Array      # () int32, largest neighbour count seen at the rebuilds
     max_bucket: jax.Array     # () int32, largest cell occupancy seen at the rebuilds
+    origin: jax.Array         # (d,) jax_md backend: lower corner of its box (zeros for hash)
+    md: object                # jax_md backend: jax-md's NeighborList (None for hash)
     cutoff: float = dataclasses.field(metadata=dict(static=True))
     skin: float = dataclasses.field(metadata=dict(static=True))
     capacity: int = dataclasses.field(metadata=dict(static=True))
     bucket_capacity: int = dataclasses.field(metadata=dict(static=True))
     table_size: int = dataclasses.field(metadata=dict(static=True))
     tight_capacity: int = dataclasses.field(metadata=dict(static=True))  # see operators.compact
+    box_size: tuple = dataclasses.field(metadata=dict(static=True))       # jax_md backend only
+    factor: float = dataclasses.field(metadata=dict(static=True))         # capacity multiplier
     backend: str = dataclasses.field(metadata=dict(static=True))
 
 
@@ -123,11 +130,21 @@ _build_hash_jit = jax.jit(_build_hash, static_argnums=(2, 3, 4, 5))
 
 
 def _rebuild(nbrs: NeighborList, position, active) -> NeighborList:
-    idx, mc, mb = _build_hash(position, active, nbrs.cutoff, nbrs.capacity,
-                              nbrs.bucket_capacity, nbrs.table_size)
-    overflow = (mc > nbrs.capacity) | (mb > nbrs.bucket_capacity)
+    md = nbrs.md
+    if nbrs.backend == "jax_md":
+        shifted = position - nbrs.origin
+        md = nbrs.md.update(shifted)
+        idx = md.idx
+        mc = jnp.max(jnp.sum(idx < position.shape[0], axis=1)).astype(jnp.int32)
+        mb = jnp.asarray(0, jnp.int32)
+        inside = jnp.all((shifted >= 0) & (shifted < jnp.asarray(nbrs.box_size, position.dtype)))
+        overflow = md.did_buffer_overflow.astype(bool) | ~inside
+    else:
+        idx, mc, mb = _build_hash(position, active, nbrs.cutoff, nbrs.capacity,
+                                  nbrs.bucket_capacity, nbrs.table_size)
+        overflow = (mc > nbrs.capacity) | (mb > nbrs.bucket_capacity)
     return dataclasses.replace(
-        nbrs, idx=idx, reference=position, overflow=nbrs.overflow | overflow,
+        nbrs, idx=idx, md=md, reference=position, overflow=nbrs.overflow | overflow,
         rebuilds=nbrs.rebuilds + 1, max_count=jnp.maximum(nbrs.max_count, mc),
         max_bucket=jnp.maximum(nbrs.max_bucket, mb))
 
@@ -154,8 +171,10 @@ def allocate(position, active, r_search, skin, capacity_factor=1.5, backend="has
     """Measure the counts at ``position`` and allocate a list with spare capacity (outside jit).
 
     ``min_capacity`` (capacity, bucket_capacity) lets a re-allocation after an overflow grow."""
-    if backend != "hash":
-        raise ValueError(f"neighbors.backend: unknown backend {backend!r} (available: 'hash')")
+    if backend not in ("hash", "jax_md"):
+        raise ValueError(f"neighbors.backend: unknown backend {backend!r} (hash | jax_md)")
+    if backend == "jax_md":
+        return _allocate_jax_md(position, active, r_search, skin, capacity_factor, min_capacity)
     position = jnp.asarray(position)
     active = jnp.asarray(active, bool)
     n, d = position.shape
@@ -167,12 +186,7 @@ def allocate(position, active, r_search, skin, capacity_factor=1.5, backend="has
     probe_b = int(np.max(np.bincount(hashes, minlength=1)))
     idx, mc, mb = _build_hash_jit(position, active, cutoff, max(1, 3 ** d * probe_b), probe_b, table)
     mc, mb = int(mc), int(mb)
-    # neighbours within r_search only (no skin): the per-step compacted lists
-    jj = np.asarray(idx)
-    valid = jj < n
-    pos = np.asarray(position)
-    dist = np.linalg.norm(pos[np.where(valid, jj, 0)] - pos[:, None, :], axis=-1)
-    mt = int(np.max(np.sum(valid & (dist < r_search), axis=1), initial=0))
+    mt = _tight_count(idx, position, r_search)  # for the per-step compacted lists
     cap = max(4, math.ceil(mc * capacity_factor))
     bcap = max(4, math.ceil(mb * capacity_factor))
     tcap = max(4, math.ceil(mt * capacity_factor))
@@ -183,12 +197,57 @@ def allocate(position, active, r_search, skin, capacity_factor=1.5, backend="has
         idx=jnp.full((n, cap), n, jnp.int32), reference=position, overflow=jnp.asarray(False),
         rebuilds=jnp.asarray(0, jnp.int32), max_count=jnp.asarray(0, jnp.int32),
         max_bucket=jnp.asarray(0, jnp.int32), cutoff=cutoff, skin=float(skin), capacity=cap,
-        bucket_capacity=bcap, table_size=table, tight_capacity=min(tcap, cap), backend=backend)
+        bucket_capacity=bcap, table_size=table, tight_capacity=min(tcap, cap), backend=backend,
+        origin=jnp.zeros(d, position.dtype), md=None, box_size=(), factor=capacity_factor)
     return jax.jit(_rebuild)(nbrs, position, active)
+
+
+def _tight_count(idx, position, r_search):
+    """Largest number of neighbours within r_search (no skin) in a built list."""
+    n = position.shape[0]
+    jj = np.asarray(idx)
+    valid = jj < n
+    pos = np.asarray(position)
+    dist = np.linalg.norm(pos[np.where(valid, jj, 0)] - pos[:, None, :], axis=-1)
+    return int(np.max(np.sum(valid & (dist < r_search), axis=1), initial=0))
+
+
+def _allocate_jax_md(position, active, r_search, skin, capacity_factor, min_capacity):
+    from jax_md import partition, space  # lazy: importing jax_md takes ~8 s
+    act = np.asarray(active)
+    if not act.all():
+        raise ValueError("neighbors.backend: jax_md does not support inactive particle slots "
+                         "(use 'hash')")
+    n, d = position.shape
+    cutoff = float(r_search + skin)
+    p = np.asarray(position)
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    margin = np.maximum(2.0 * cutoff, 0.25 * (hi - lo))   # room to spread before re-allocating
+    origin = lo - margin
+    box = np.maximum(hi - lo + 2 * margin, 3.01 * cutoff)  # >= 3 cells: no O(N^2) fallback
+    factor = capacity_factor
+    fn = partition.neighbor_list(space.free()[0], jnp.asarray(box), cutoff, dr_threshold=0.0,
+                                 capacity_multiplier=factor, format=partition.Dense)
+    md = fn.allocate(jnp.asarray(position) - jnp.asarray(origin))
+    cap = md.idx.shape[1]
+    mc = int(np.max(np.sum(np.asarray(md.idx) < n, axis=1)))
+    tcap = max(4, math.ceil(_tight_count(md.idx, position, r_search) * capacity_factor))
+    if min_capacity is not None:
+        tcap = max(tcap, min_capacity[2])
+    return NeighborList(
+        idx=md.idx, reference=jnp.asarray(position), overflow=jnp.asarray(False),
+        rebuilds=jnp.asarray(0, jnp.int32), max_count=jnp.asarray(mc, jnp.int32),
+        max_bucket=jnp.asarray(0, jnp.int32), origin=jnp.asarray(origin, position.dtype), md=md,
+        cutoff=cutoff, skin=float(skin), capacity=cap, bucket_capacity=0, table_size=0,
+        tight_capacity=min(tcap, cap), box_size=tuple(float(b) for b in box), backend="jax_md",
+        factor=factor)
 
 
 def grow(nbrs: NeighborList, position, active, factor=1.5) -> NeighborList:
     """Re-allocate after an overflow with capacities at least ``factor`` times the old ones."""
+    if nbrs.backend == "jax_md":  # jax-md sizes its cell and neighbour buffers by one multiplier
+        return _allocate_jax_md(position, active, nbrs.cutoff - nbrs.skin, nbrs.skin,
+                                nbrs.factor * factor, (0, 0, math.ceil(nbrs.tight_capacity * factor)))
     need_c = max(int(nbrs.max_count), nbrs.capacity)
     need_b = max(int(nbrs.max_bucket), nbrs.bucket_capacity)
     return allocate(position, active, nbrs.cutoff - nbrs.skin, nbrs.skin, backend=nbrs.backend,

@@ -1,6 +1,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from conftest import lattice
 from mpsjax import neighbors
@@ -62,3 +63,29 @@ def test_skin_rebuild_only_when_needed():
     big = jnp.asarray(x) + 0.06
     assert int(neighbors.update(nb, big, act).rebuilds) == int(nb.rebuilds) + 1
     assert not bool(neighbors.still_valid(nb, big, act))
+
+
+def test_jax_md_backend_matches_brute_force_and_flags_leaving_the_box(rng):
+    x = lattice(8, 3, 0.1) + rng.normal(scale=0.01, size=(512, 3))
+    act = np.ones(len(x), bool)
+    nb = neighbors.allocate(x, act, 0.21, 0.05, backend="jax_md")
+    assert nb.backend == "jax_md" and not bool(nb.overflow)
+    _check(nb, x, act)
+    y = x.copy()
+    y[0] += 100.0   # far outside the fitted box: must be reported, never silently wrong
+    nb2 = jax.jit(lambda nb, y: neighbors.update(nb, y, jnp.asarray(act)))(nb, jnp.asarray(y))
+    assert bool(nb2.overflow)
+    with pytest.raises(ValueError, match="inactive"):
+        neighbors.allocate(x, rng.random(len(x)) > 0.5, 0.21, 0.05, backend="jax_md")
+
+
+def test_both_backends_give_the_same_run():
+    import mpsjax
+    out = {}
+    for backend in ("hash", "jax_md"):
+        cfg = mpsjax.load_config(data={"scene": "swirl2d"}, overrides=[
+            "particles.spacing=0.05", "time.t_end=0.05", f"neighbors.backend={backend}"])
+        r = mpsjax.simulate(cfg)
+        assert r.status == "completed"
+        out[backend] = r.rows["p_centre"]
+    np.testing.assert_allclose(out["hash"], out["jax_md"], rtol=1e-9)
