@@ -5,9 +5,7 @@ import csv
 import dataclasses
 import json
 import os
-import time
 from pathlib import Path
-from typing import Optional
 
 import jax
 import jax.numpy as jnp
@@ -15,7 +13,7 @@ import numpy as np
 
 from . import operators as op
 from . import neighbors
-from .config import ConfigError, load_config
+from .config import ConfigError
 from .integrate import Limits, Result, simulate as _simulate
 from .kernels import KERNELS
 from .model import Model, make_params

@@ -4,7 +4,6 @@ with a larger list), and the divergence detector."""
 from __future__ import annotations
 
 import dataclasses
-import math
 import time as _time
 from typing import Callable, Dict, Optional
 

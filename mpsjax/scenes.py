@@ -6,7 +6,6 @@ Geometry keys live in the config's ``geometry:`` section and are checked by ``Sc
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import math
 from typing import Callable, Dict, Tuple
 
@@ -195,7 +194,6 @@ def build_tank(cfg, scene: Scene):
         fluid_hi = [g["column_width"], g["column_height"]] + ([g["tank_depth"]] if d == 3 else [])
         H = g["column_height"]
         pos, kind = tank(interior, fluid_hi, l0, layers)
-        fl = kind == FLUID
 
         def front(s, n0):
             m = s.active & (s.kind == FLUID)

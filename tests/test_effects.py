@@ -1,6 +1,5 @@
 """The step is composed from exactly the effects a scene asks for (traced, not multiplied by 0)."""
 import jax
-import jax.numpy as jnp
 
 import mpsjax
 from mpsjax import neighbors

@@ -84,3 +84,9 @@ def test_stability_suite(scene, overrides, p_bound, n_bounds, precision):
     if scene == "dambreak2d":
         # past the first impact on the far wall (x = 0.8 m)
         assert r.rows["front"].max() > 0.79
+
+
+def test_exact_swirl_initial_pressure_series():
+    from mpsjax.references import swirl_initial_pressure
+    assert swirl_initial_pressure(0.0, 0.0, 1.0, 10.0, 1000.0) / 1e5 == pytest.approx(-0.14734, abs=1e-5)
+    assert abs(swirl_initial_pressure(0.5, 0.1, 1.0, 10.0, 1000.0)) < 1e-6
