@@ -214,6 +214,11 @@ def validate(cfg: dict) -> None:
     if cfg["neighbors"]["backend"] not in ("hash", "jax_md"):
         raise ConfigError(f"neighbors.backend: unknown backend {cfg['neighbors']['backend']!r} "
                           "(hash | jax_md)")
+    if cfg["neighbors"]["backend"] == "jax_md":
+        import importlib.util
+        if importlib.util.find_spec("jax_md") is None:
+            raise ConfigError("neighbors.backend: jax_md needs the jax-md package "
+                              "(pip install 'mpsjax[jaxmd]')")
     _num(cfg, "neighbors.skin", 0, 5, lo_open=True)
     _num(cfg, "neighbors.capacity_factor", 1, 10)
     _num(cfg, "divergence.pressure_factor", 0, lo_open=True)

@@ -213,7 +213,11 @@ def _tight_count(idx, position, r_search):
 
 
 def _allocate_jax_md(position, active, r_search, skin, capacity_factor, min_capacity):
-    from jax_md import partition, space  # lazy: importing jax_md takes ~8 s
+    try:
+        from jax_md import partition, space  # lazy: importing jax_md takes ~8 s
+    except ImportError:
+        raise ValueError("neighbors.backend: jax_md needs the jax-md package "
+                         "(pip install 'mpsjax[jaxmd]')") from None
     act = np.asarray(active)
     if not act.all():
         raise ValueError("neighbors.backend: jax_md does not support inactive particle slots "
