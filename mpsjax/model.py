@@ -48,9 +48,6 @@ class Model:
         return 10.0 * self.r_search
 
 
-PARAM_KEYS = ("density", "viscosity", "gravity", "alpha", "beta", "sound_speed")
-
-
 def make_params(density, viscosity, gravity, alpha, beta, sound_speed, dtype):
     """The continuous parameters of a run as a pytree of arrays (differentiable, vmappable)."""
     return dict(

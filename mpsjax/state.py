@@ -36,10 +36,6 @@ class State:
     dt: jax.Array
 
     @property
-    def dim(self) -> int:
-        return self.position.shape[-1]
-
-    @property
     def n(self) -> int:
         return self.position.shape[0]
 

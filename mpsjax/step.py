@@ -35,9 +35,11 @@ def make_step(model: Model):
     and at r* (``tight_capacity`` slots, static) before any operator runs."""
     scheme = model.scheme
     kernel = model.kernel
+    if scheme.anticlustering != ("anticlustering" in model.effects):
+        raise ValueError(f"model.effects {model.effects} disagree with scheme {scheme.name}: "
+                         "'anticlustering' is listed exactly when the scheme has AC (api.build)")
     effect_fns = [EFFECTS[name] for name in model.effects if name in EFFECTS]
-    if scheme.anticlustering and "anticlustering" not in model.effects:
-        effect_fns.append(EFFECTS["anticlustering"])
+    needs_p0 = bool(effect_fns) or scheme.source == "ecs"   # pairs at r^n: forces, ECS terms
     lc_n = model.lc_n
     reference = "min" if scheme.gradient == "gm" else "self"
 
@@ -49,8 +51,10 @@ def make_step(model: Model):
         rho = params["density"]
 
         # 1. explicit part
-        p0, over0 = op.compact(op.pairs(x, idx, state.active, model.far), model.r_search, cap,
-                               model.far)
+        over0 = jnp.asarray(False)
+        if needs_p0:
+            p0, over0 = op.compact(op.pairs(x, idx, state.active, model.far), model.r_search,
+                                   cap, model.far)
         u_star = u
         if effect_fns:
             acc = sum(f(model, params, state, p0, dt) for f in effect_fns)
