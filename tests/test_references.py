@@ -18,6 +18,7 @@ INITIAL = {
     "hydrostatic2d": ((0.0, 0.0), (0.2, 0.2), ("x-", "x+", "y-")),
     "dambreak2d": ((0.0, 0.0), (0.2, 0.4), ("x-", "y-")),
 }
+INFLOW = {"jet2d"}      # cases fed by an inlet patch
 
 
 def by_case(case):
@@ -50,6 +51,8 @@ def test_reference_sanity(name):
     for rows in (r.pressure_centre, r.volume):
         assert np.all(np.diff(rows[:, 0]) > 0)
     assert r.pressure_centre[-1, 0] == pytest.approx(prov["t_end"], abs=1e-6)
+    if prov["case"] in INFLOW:
+        return          # no liquid at t = 0, volume grows: checked in tests/test_jet_reference.py
     # contours every 0.05 s (OpenFOAM lists the ones it could not extract)
     expected = np.round(np.arange(0, prov["t_end"] + 1e-9, prov["contour_every_s"]), 9)
     have = set(np.round(list(r.contours), 9)) | set(np.round(prov.get("contour_times_skipped", []), 9))
