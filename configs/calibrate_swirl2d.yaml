@@ -16,6 +16,7 @@ anticlustering:
   sound_speed: 1.0                    # small c_s: the AC damping is not saturated, so beta matters
 pressure:
   tolerance: 1.0e-10
+  surface_threshold: 0.93             # as configs/swirl2d.yaml: 0.97 sheds surface rows (docs/method_notes.md)
 geometry:
   length: 1.0
   omega: 10.0
@@ -24,8 +25,8 @@ calibration:
   truth: {anticlustering.alpha: 3.0, anticlustering.beta: 2.0}   # used by reference: run
   probe: p_centre
   parameters:                         # a poor start: against the VOF the loss is lowest at weak AC
-    anticlustering.alpha: {initial: 8.0, lower: 0.0, upper: 10.0}
-    anticlustering.beta: {initial: 8.0, lower: 0.0, upper: 10.0}
+    anticlustering.alpha: {initial: 10.0, lower: 0.0, upper: 12.0}
+    anticlustering.beta: {initial: 10.0, lower: 0.0, upper: 12.0}
   optimizer: adam
   learning_rate: 0.4
   iterations: 40
