@@ -9,13 +9,19 @@ One gas step (forward Euler, Chorin's projection method):
   optional sponge layers damp u* -> u* / (1 + k dt) before the projection (open-outflow substitute)
   p^{n+1} = rho q / dt
 Velocity components live on the cell faces (component i at offset 1 along axis i, 0.5 along the
-others), q and p at the cell centres.  Boundaries per axis: ``periodic`` or ``wall`` (no slip,
-u = 0; the pressure gets the homogeneous Neumann condition jax-cfd derives from it).
+others), q and p at the cell centres.  Boundaries per axis ``periodic``, or per side ``wall`` (no
+slip, u = 0; homogeneous Neumann pressure) or ``outflow`` (an open pressure outlet, Ferziger &
+Peric 2002 sec. 7.1.5 / 8.10: q = p = 0 on the face, zero normal gradient of every velocity
+component, the normal face velocity extrapolated before the projection and corrected by it).
+The explicit terms (jax-cfd) see outflow faces through GHOST zero-gradient ghost cells (the box
+is extended by GHOST cells beyond each outflow face, the ghosts are edge copies, the result is
+cropped); the projection is ours (``project``): jax-cfd's 1-D Laplacians per side (Neumann at
+walls, Dirichlet at outflows) diagonalised by ``fast_diagonalization.pseudoinverse``.
 Wall-bounded boxes need van Leer convection (``advect_van_leer``): jax-cfd's default
 ``advect_van_leer_using_limiters`` raises NotImplementedError there.
 
 Limits (docs/two_phase.md): constant density (the liquid enters only as forcing), incompressible
-(the jet's gas Mach number is ~0.06), no open pressure outflow in jax-cfd 0.2.1.
+(the jet's gas Mach number is ~0.06).
 """
 from __future__ import annotations
 
@@ -30,21 +36,27 @@ from .config import ConfigError
 
 jaxcfd_compat.install()
 
-from jax_cfd.base import advection, boundaries, equations, grids
-from jax_cfd.base import finite_differences as fd
-from jax_cfd.base import pressure as cfd_pressure
+from jax_cfd.base import (
+    advection,
+    array_utils,
+    boundaries,
+    equations,
+    fast_diagonalization,
+    grids,
+)
 
-BOUNDARIES = ("periodic", "wall")
+BOUNDARIES = ("periodic", "wall", "outflow")   # per axis; "wall"/"outflow" also per side
+SIDES = ("wall", "outflow")
 CONVECTION = ("van_leer", "linear")
-
-
+GHOST = 4   # ghost cells beyond an outflow face (van Leer reads 2 cells past a face)
 
 
 @dataclasses.dataclass(frozen=True)
 class GasConfig:
     """Static description of the gas box.
 
-    shape: cells per axis; domain: ((lo, hi), ...) [m]; boundaries: one of BOUNDARIES per axis;
+    shape: cells per axis; domain: ((lo, hi), ...) [m]; boundaries: per axis one of BOUNDARIES
+    or a (lower, upper) pair of SIDES, e.g. (("wall", "outflow"), "wall");
     density rho_g [kg/m3]; viscosity: kinematic nu_g [m2/s]; courant: dt <= courant dx / |u|max;
     viscous_number: dt <= viscous_number dx^2 / nu (explicit diffusion; jax-cfd's bound is
     dx^2 / (2^d nu)); max_substeps: static bound on gas steps per liquid step; convection: one of
@@ -73,9 +85,17 @@ class GasConfig:
             raise ConfigError(f"gas.shape: need at least 4 cells per axis, got {self.shape!r}")
         if len(self.domain) != d or any(hi <= lo for lo, hi in self.domain):
             raise ConfigError(f"gas.domain: expected {d} pairs (lo < hi), got {self.domain!r}")
-        if len(self.boundaries) != d or any(b not in BOUNDARIES for b in self.boundaries):
-            raise ConfigError(f"gas.boundaries: expected {d} of {BOUNDARIES}, "
-                                 f"got {self.boundaries!r}")
+        def valid(b):
+            if isinstance(b, str):
+                return b in BOUNDARIES
+            return (isinstance(b, (tuple, list)) and len(b) == 2
+                    and all(isinstance(s, str) and s in SIDES for s in b))
+        if (isinstance(self.boundaries, str) or len(self.boundaries) != d
+                or not all(valid(b) for b in self.boundaries)):
+            raise ConfigError(f"gas.boundaries: expected {d} entries, each one of {BOUNDARIES} or "
+                              f"a (lower, upper) pair of {SIDES}, got {self.boundaries!r}")
+        object.__setattr__(self, "boundaries", tuple(b if isinstance(b, str) else tuple(b)
+                                                     for b in self.boundaries))
         if self.convection not in CONVECTION:
             raise ConfigError(f"gas.convection: one of {CONVECTION}, got {self.convection!r}")
         if self.convection == "linear" and any(b != "periodic" for b in self.boundaries):
@@ -120,7 +140,27 @@ class GasConfig:
         return self.grid.cell_faces
 
     @property
+    def sides(self) -> tuple[tuple[str, str], ...]:
+        """(lower, upper) kind per axis: 'periodic', 'wall' or 'outflow'."""
+        return tuple((b, b) if isinstance(b, str) else tuple(b) for b in self.boundaries)
+
+    @property
+    def ghosts(self) -> tuple[tuple[int, int], ...]:
+        """Ghost cells (lower, upper) per axis of the extended box of the explicit terms."""
+        return tuple(tuple(GHOST if s == "outflow" else 0 for s in lu) for lu in self.sides)
+
+    @property
+    def extended_grid(self) -> grids.Grid:
+        """The grid extended by ``ghosts`` cells beyond every outflow face."""
+        shape = tuple(int(n) + gl + gu for n, (gl, gu) in zip(self.shape, self.ghosts))
+        domain = tuple((lo - gl * h, hi + gu * h) for (lo, hi), (gl, gu), h
+                       in zip(self.domain, self.ghosts, self.step))
+        return grids.Grid(shape, domain=domain)
+
+    @property
     def bc(self):
+        """jax-cfd velocity conditions: periodic, else homogeneous Dirichlet (no slip; on the
+        extended grid an outflow side ends in such a wall GHOST cells beyond the face)."""
         types = tuple((boundaries.BCType.PERIODIC,) * 2 if b == "periodic"
                       else (boundaries.BCType.DIRICHLET,) * 2 for b in self.boundaries)
         return boundaries.HomogeneousBoundaryConditions(types)
@@ -153,20 +193,48 @@ def make_gas_state(config: GasConfig, velocity=None, dtype=jnp.float64) -> GasSt
     """Gas at rest, or with ``velocity`` (tuple of d face arrays), imposing the wall condition."""
     if velocity is None:
         velocity = tuple(jnp.zeros(config.shape, dtype) for _ in range(config.dim))
-    v = _wrap(config, tuple(jnp.asarray(u, dtype) for u in velocity))
-    return GasState(velocity=tuple(u.data for u in v), pressure=jnp.zeros(config.shape, dtype),
+    v = impose_walls(config, tuple(jnp.asarray(u, dtype) for u in velocity))
+    return GasState(velocity=v, pressure=jnp.zeros(config.shape, dtype),
                     time=jnp.zeros((), dtype))
 
 
-def _wrap(config, arrays):
-    grid, bc = config.grid, config.bc
-    return tuple(bc.impose_bc(grids.GridArray(a, o, grid)) for a, o in zip(arrays, config.offsets))
+def impose_walls(config: GasConfig, velocity):
+    """No penetration: the stored upper face of component a is zero where axis a's upper side is
+    a wall (the lower wall face is not stored: jax-cfd's MAC layout stores faces 1..n)."""
+    return tuple(u.at[(slice(None),) * a + (-1,)].set(0.0) if config.sides[a][1] == "wall" else u
+                 for a, u in enumerate(velocity))
+
+
+def _edge(u, axis, index):
+    """The slab ``index`` of u along ``axis``, keeping the axis (size 1)."""
+    return jnp.take(u, jnp.array([index]), axis=axis)
+
+
+def lower_faces(config: GasConfig, velocity):
+    """Normal velocity on the lower boundary face of every axis, shape with that axis of size 1:
+    the periodic image (the last face), 0 at a wall, and at an outflow the zero-gradient value
+    u_n(0) = u_n(dx) (Ferziger & Peric sec. 7.1.5: the outlet velocity extrapolated)."""
+    out = []
+    for a, u in enumerate(velocity):
+        kind = config.sides[a][0]
+        out.append(_edge(u, a, -1) if kind == "periodic"
+                   else _edge(u, a, 0) if kind == "outflow" else jnp.zeros_like(_edge(u, a, 0)))
+    return tuple(out)
+
+
+def _extrapolate_outflow(config: GasConfig, velocity):
+    """Zero normal gradient of the normal velocity on the upper outflow faces (the stored last
+    face gets the last interior face's value), before a projection."""
+    return tuple(jnp.concatenate([jax.lax.slice_in_dim(u, 0, -1, axis=a), _edge(u, a, -2)], a)
+                 if config.sides[a][1] == "outflow" else u for a, u in enumerate(velocity))
 
 
 def cell_velocity(config: GasConfig, state: GasState) -> jax.Array:
     """Cell-centred gas velocity (shape + (d,)): each component averaged over the two faces of
-    its axis (the lower face of the first cell is the periodic image or the wall's zero face)."""
-    return jnp.stack([0.5 * (u + jnp.roll(u, 1, axis=i)) for i, u in enumerate(state.velocity)], -1)
+    its axis (the lower face of the first cell from ``lower_faces``)."""
+    low = lower_faces(config, state.velocity)
+    return jnp.stack([0.5 * (u + jnp.concatenate([lo, jax.lax.slice_in_dim(u, 0, -1, axis=i)], i))
+                      for i, (u, lo) in enumerate(zip(state.velocity, low))], -1)
 
 
 def momentum(config: GasConfig, state: GasState) -> jax.Array:
@@ -179,9 +247,16 @@ def total(faces) -> jax.Array:
     return jnp.stack([jnp.sum(f) for f in faces])
 
 
-def divergence(config: GasConfig, velocity) -> jax.Array:
-    """Cell-centred discrete divergence of a face field (the projection drives it to zero)."""
-    return fd.divergence(_wrap(config, velocity)).data
+def divergence(config: GasConfig, velocity, lower=None) -> jax.Array:
+    """Cell-centred discrete divergence sum_a (u_a[k] - u_a[k-1]) / dx_a of a face field (the
+    projection drives it to zero); the lower boundary faces from ``lower_faces`` unless given
+    (``project(..., with_lower=True)`` returns those it produced)."""
+    low = lower_faces(config, velocity) if lower is None else lower
+    out = 0.0
+    for a, (u, lo, h) in enumerate(zip(velocity, low, config.step)):
+        prev = jnp.concatenate([lo, jax.lax.slice_in_dim(u, 0, -1, axis=a)], axis=a)
+        out = out + (u - prev) / h
+    return out
 
 
 def stable_dt(config: GasConfig, state: GasState) -> jax.Array:
@@ -194,16 +269,66 @@ def stable_dt(config: GasConfig, state: GasState) -> jax.Array:
     return dt_c
 
 
-def project(config: GasConfig, velocity):
-    """Pressure projection: returns (u - grad q, q) with lap q = div u (jax-cfd's
-    ``pressure.projection``, also returning q)."""
-    v = _wrap(config, velocity)
-    pressure_bc = boundaries.get_pressure_bc_from_velocity(v)
-    q = cfd_pressure.solve_fast_diag(v, None, pressure_bc)
-    q = pressure_bc.impose_bc(q)
-    q_grad = fd.forward_difference(q)
-    out = tuple(u.bc.impose_bc(u.array - g) for u, g in zip(v, q_grad))
-    return tuple(u.data for u in out), q.data
+def _pressure_inverse(config: GasConfig, dtype):
+    """(pinv, singular): the inverse of the cell-centred Laplacian with homogeneous Neumann
+    pressure at walls, Dirichlet q = 0 on outflow faces (ghost q = -q, jax-cfd's
+    ``laplacian_matrix_w_boundaries`` per side), periodic axes circulant; fast diagonalisation
+    (Lynch, Rice & Thomas 1964; eigenvectors computed once, so the solve is a jittable,
+    differentiable matmul/FFT).  singular: no Dirichlet side (the constant null space)."""
+    kind = {"periodic": boundaries.BCType.PERIODIC, "wall": boundaries.BCType.NEUMANN,
+            "outflow": boundaries.BCType.DIRICHLET}
+    types = tuple(tuple(kind[s] for s in lu) for lu in config.sides)
+    bc = boundaries.ConstantBoundaryConditions(types, ((0.0, 0.0),) * config.dim)
+    grid = config.grid
+    laplacians = array_utils.laplacian_matrix_w_boundaries(grid, grid.cell_center, bc)
+    circulant = all(lu == ("periodic", "periodic") for lu in config.sides)
+    pinv = fast_diagonalization.pseudoinverse(
+        laplacians, dtype, hermitian=True, circulant=circulant,
+        implementation=None if circulant else "matmul")
+    singular = not any("outflow" in lu for lu in config.sides)
+    return pinv, singular
+
+
+def project(config: GasConfig, velocity, with_lower=False):
+    """Pressure projection (Chorin 1968): u - grad q with lap q = div u, returning (u, q), or
+    (u, lower, q) with the lower boundary-face velocities it produced (``with_lower``).
+
+    Before the solve the outflow faces get the zero-gradient normal velocity; q = 0 on them
+    (the gauge p = 0 of an open outlet), homogeneous Neumann at walls.  The face correction is
+    the forward difference of q with the ghost value of each side (periodic image; -q beyond an
+    outflow face; none at a wall, whose face stays 0), so div(u - grad q) = 0 to rounding."""
+    u0 = impose_walls(config, _extrapolate_outflow(config, tuple(velocity)))
+    low = lower_faces(config, u0)
+    rhs = divergence(config, u0, low)
+    pinv, singular = _pressure_inverse(config, rhs.dtype)
+    if singular:                       # consistency with the constant null space
+        rhs = rhs - jnp.mean(rhs)
+    q = pinv(rhs)
+    out, low_new = [], []
+    for a, (u, lo, h) in enumerate(zip(u0, low, config.step)):
+        kind_lo, kind_hi = config.sides[a]
+        nxt = {"periodic": _edge(q, a, 0), "outflow": -_edge(q, a, -1),
+               "wall": _edge(q, a, -1)}[kind_hi]
+        q_up = jnp.concatenate([jax.lax.slice_in_dim(q, 1, None, axis=a), nxt], axis=a)
+        out.append(u - (q_up - q) / h)
+        low_new.append(lo - 2.0 * _edge(q, a, 0) / h if kind_lo == "outflow"
+                       else _edge(out[-1], a, -1) if kind_lo == "periodic" else lo)
+    out = impose_walls(config, tuple(out))
+    return (out, tuple(low_new), q) if with_lower else (out, q)
+
+
+def _extend(config: GasConfig, arrays, mode="edge"):
+    """Pad face arrays by the ghost cells of the outflow sides: ``edge`` copies give the zero
+    normal gradient of every component (the lower normal face is its zero-gradient value)."""
+    pads = tuple(config.ghosts)
+    if not any(gl or gu for gl, gu in pads):
+        return tuple(arrays)
+    return tuple(jnp.pad(a, pads, mode=mode) for a in arrays)
+
+
+def _crop(config: GasConfig, arrays):
+    idx = tuple(slice(gl, gl + int(n)) for n, (gl, _) in zip(config.shape, config.ghosts))
+    return tuple(a[idx] for a in arrays)
 
 
 def sponge_rate(config: GasConfig):
@@ -233,13 +358,17 @@ def make_gas_step(config: GasConfig):
     weight chi in [0, 1] and target velocity u_s.  j_ib: tuple of d face arrays, the momentum
     the direct forcing gave the gas on each face, rho_g dV (u** - u*) (zeros without direct
     forcing); its reaction goes to the liquid (mpsjax.coupling)."""
-    grid = config.grid
     rho, nu = config.density, config.viscosity
     dv = config.cell_volume
     sponge = sponge_rate(config) if config.sponge else None
 
+    ext_grid, bc = config.extended_grid, config.bc
+
     def step(state: GasState, dt, accel=None, ib_mask=None, ib_velocity=None):
-        v = _wrap(config, state.velocity)
+        # explicit terms on the box extended by zero-gradient ghosts beyond the outflow faces
+        # (jax-cfd's walls close the extension GHOST cells out, beyond the stencils' reach)
+        v = tuple(bc.impose_bc(grids.GridArray(a, o, ext_grid))
+                  for a, o in zip(_extend(config, state.velocity), config.offsets))
         if config.convection == "van_leer":
             def convect(vv):
                 return tuple(advection.advect_van_leer(u, vv, dt) for u in vv)
@@ -248,14 +377,16 @@ def make_gas_step(config: GasConfig):
                 return tuple(advection.advect_linear(u, vv) for u in vv)
         forcing = None
         if accel is not None:
+            acc = _extend(config, accel, mode="constant")
+
             def forcing(vv):  # jax-cfd divides the forcing by the density
-                return tuple(grids.GridArray(rho * a, o, grid)
-                             for a, o in zip(accel, config.offsets))
+                return tuple(grids.GridArray(rho * a, o, ext_grid)
+                             for a, o in zip(acc, config.offsets))
         explicit = equations.navier_stokes_explicit_terms(
-            density=rho, viscosity=nu if nu > 0 else None, dt=dt, grid=grid, convect=convect,
+            density=rho, viscosity=nu if nu > 0 else None, dt=dt, grid=ext_grid, convect=convect,
             forcing=forcing)
         k = explicit(v)
-        u_star = tuple(u.data + dt * kk.data for u, kk in zip(v, k))
+        u_star = _crop(config, tuple(u.data + dt * kk.data for u, kk in zip(v, k)))
         if config.sponge:   # implicit damping du/dt = -k u (unconditionally stable)
             u_star = tuple(u / (1.0 + dt * kr.astype(u.dtype)) for u, kr in zip(u_star, sponge))
         j_ib = tuple(jnp.zeros_like(u) for u in u_star)
