@@ -1,6 +1,6 @@
 # Cheap 2D liquid jet (paper sec. 4.3 in a plane): a 0.5 mm water sheet at 20 m/s from a nozzle
-# (inflow into preallocated slots) into still air on a jax-cfd staggered grid (periodic jet axis
-# with a sponge at the far end, walls across).  Probes: penetration, n_droplets, gas_speed_max,
+# (inflow into preallocated slots) into still air on a jax-cfd staggered grid (every side an open
+# pressure outflow: docs/two_phase.md).  Probes: penetration, n_droplets, gas_speed_max,
 # momentum_liquid, momentum_gas.  Run by the coupled driver (mpsjax.coupling.simulate_coupled).
 scene: jet2d
 scheme: MPS-HS-HL-ECS-GC-BK-AC
@@ -27,5 +27,4 @@ geometry:
   gas_cells_per_mm: 16
   gas_density: 1.2
   gas_viscosity: 1.5e-5
-  sponge_cells: 8
-  sponge_rate: 4.0e+5
+  gas_boundaries: [outflow, outflow]   # open pressure outflow on every side (no sponge)

@@ -1,6 +1,6 @@
 # The paper's liquid jet (sec. 4.3): a 0.5 x 0.5 mm square water jet at 20 m/s (l0 = 0.05 mm)
 # from a nozzle (inflow into preallocated slots) into still air on a jax-cfd staggered grid
-# (periodic jet axis, sponge at the far end, walls across). Outputs every 1e-6 s (1.5e-5, 3.2e-5 s of
+# (every side an open pressure outflow: docs/two_phase.md). Outputs every 1e-6 s (1.5e-5, 3.2e-5 s of
 # Fig. 15 among them). The 50 kPa reference pressure only offsets the incompressible gas pressure.
 scene: jet3d
 scheme: MPS-HS-HL-ECS-GC-BK-AC
@@ -27,5 +27,4 @@ geometry:
   gas_cells_per_mm: 16
   gas_density: 1.2
   gas_viscosity: 1.5e-5
-  sponge_cells: 8
-  sponge_rate: 4.0e+5
+  gas_boundaries: [outflow, outflow, outflow]   # open pressure outflow on every side (no sponge)

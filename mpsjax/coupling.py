@@ -240,12 +240,18 @@ def build_jet(cfg, scene):
     lengths = [g["box_length"] - upstream] + [g["box_height"]] * (d - 1)
     shape = tuple(max(8, round(L * 1e3 * per_mm)) for L in lengths)
     domain = ((upstream, g["box_length"]),) + ((-0.5 * g["box_height"], 0.5 * g["box_height"]),) * (d - 1)
+    # geometry.gas_boundaries: gas.GasConfig boundaries per axis (the jet yamls open every side,
+    # pressure outflow: docs/two_phase.md); default a periodic jet axis and walls across, with
+    # the sponge (sponge_cells, sponge_rate) at the far end, which only a periodic axis gets
+    bnd = g.get("gas_boundaries") or ["periodic"] + ["wall"] * (d - 1)
+    bnd = bnd if isinstance(bnd, str) else tuple(bnd)        # a bare string: GasConfig's error
     sponge_cells = min(int(g["sponge_cells"]), shape[0] // 2)
-    gcfg = gas_mod.GasConfig(shape=shape, domain=domain,
-                             boundaries=("periodic",) + ("wall",) * (d - 1),
+    periodic_axis = len(bnd) > 0 and bnd[0] == "periodic"
+    gcfg = gas_mod.GasConfig(shape=shape, domain=domain, boundaries=bnd,
                              density=g["gas_density"], viscosity=g["gas_viscosity"],
                              max_substeps=int(g["gas_max_substeps"]),
-                             sponge=((0, "upper", sponge_cells, g["sponge_rate"]),))
+                             sponge=((0, "upper", sponge_cells, g["sponge_rate"]),)
+                             if periodic_axis else ())
     rho = cfg["fluid"]["density"]
     probes = jet_probes(nz, gcfg, l0, re, rho)
     return SceneData(pos, vel, kind, nz.velocity, rho * nz.velocity ** 2, probes,
@@ -315,8 +321,7 @@ def jet_probes(nozzle, gcfg, l0, re, rho_l):
         return jnp.sum(root & ~attached).astype(st.position.dtype)
 
     def gas_speed_max(cs, n0, idx):
-        centre = [0.5 * (u + jnp.roll(u, 1, axis=a)) for a, u in enumerate(cs.gas.velocity)]
-        return jnp.sqrt(jnp.max(sum(c * c for c in centre)))
+        return jnp.sqrt(jnp.max(jnp.sum(gas_mod.cell_velocity(gcfg, cs.gas) ** 2, axis=-1)))
 
     def momentum_liquid(cs, n0, idx):
         st = cs.liquid

@@ -36,9 +36,10 @@ def test_jet2d_runs_entrains_gas_and_penetrates_at_u_t(tmp_path):
     grown = int(jnp.sum(res.state.active)) - n_active0
     assert abs(grown / (b.scene.exact["injection_rate"] * 2e-5) - 1) < 0.1
     # entrainment: the gas at the sheet's surface (the faces within one cell outside it) and
-    # ahead of the tip moves along the jet; the gas gained momentum along x.  (Further out the
-    # periodic incompressible box returns the flow: every cross-section carries exactly the
-    # jet's volume flux -- docs/two_phase.md.)
+    # ahead of the tip moves along the jet, and, with the open (pressure-outflow) box, so does
+    # the next cell out on average (2.4 m/s measured; -0.56 m/s in the former periodic box,
+    # where every cross-section carried exactly the jet's volume flux -- docs/two_phase.md);
+    # the gas gained momentum along x.
     cs = final["cs"]
     gcfg = b.scene.extra["gas"]
     h = gcfg.step[1]
@@ -50,6 +51,9 @@ def test_jet2d_runs_entrains_gas_and_penetrates_at_u_t(tmp_path):
     ahead = (np.abs(y) < half) & (x > tip + h) & (x < tip + 4 * h)
     assert beside.sum() >= 8 and ahead.sum() >= 8
     assert ux_all[beside].min() > 0.25 * u, ux_all[beside]
+    next_out = (np.abs(y) > half + h) & (np.abs(y) < half + 2 * h) & (x > h) & (x < tip - h)
+    assert gcfg.sides[1] == ("outflow", "outflow") and next_out.sum() >= 8
+    assert ux_all[next_out].mean() > 0.05 * u, ux_all[next_out]
     assert ux_all[ahead].min() > 0.05 * u, ux_all[ahead]
     assert float(res.rows["momentum_gas"][-1]) > 0 and np.all(res.rows["gas_speed_max"] > 0)
     assert np.all(res.rows["n_droplets"] >= 0)
