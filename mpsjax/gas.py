@@ -4,9 +4,9 @@ built from jax-cfd 0.2.1 (Dresdner et al. / Kochkov et al. 2021, ``jax_cfd.base`
 One gas step (forward Euler, Chorin's projection method):
   u*  = u^n + dt [ -(u.grad)u + nu lap u + a ]          (jax-cfd explicit terms; a = forcing)
   u** = u* + chi (u_s - u*)                             (direct forcing, Fadlun et al. 2000)
-  u^{n+1} = u** - grad q,  lap q = div u**               (jax-cfd fast-diagonalisation solve)
+  u^{n+1} = u** - grad q,  lap q = div u**               (fast diagonalisation: ``project``)
   (the last two repeated ib_iterations times with direct forcing: Luo et al. 2007)
-  optional sponge layers damp u* -> u* / (1 + k dt) before the projection (open-outflow substitute)
+  optional sponge layers damp u* -> u* / (1 + k dt) before the projection (absorbing layers)
   p^{n+1} = rho q / dt
 Velocity components live on the cell faces (component i at offset 1 along axis i, 0.5 along the
 others), q and p at the cell centres.  Boundaries per axis ``periodic``, or per side ``wall`` (no
@@ -62,7 +62,7 @@ class GasConfig:
     dx^2 / (2^d nu)); max_substeps: static bound on gas steps per liquid step; convection: one of
     CONVECTION ('linear' = second-order central, periodic boxes only); ib_iterations:
     forcing/projection passes of the direct forcing per step; sponge: absorbing layers
-    (axis, side, cells, rate [1/s]) -- the open-outflow substitute (docs/two_phase.md).
+    (axis, side, cells, rate [1/s]) (docs/two_phase.md; the periodic jet box's outlet).
     """
 
     shape: tuple[int, ...]
