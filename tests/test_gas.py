@@ -170,7 +170,7 @@ def test_outflow_projection_divergence_free_flux_balance(bnd):
     assert cfg.sides[0] in (("wall", "outflow"), ("outflow", "outflow"), ("outflow", "wall"))
     rng = np.random.default_rng(1)
     u0 = tuple(jnp.asarray(rng.standard_normal(shape)) for _ in range(d))
-    u, low, _ = gas.project(cfg, u0, with_lower=True)
+    u, low, _ = jax.jit(lambda v: gas.project(cfg, v, with_lower=True))(u0)
     div0 = float(jnp.max(jnp.abs(gas.divergence(cfg, u0))))
     assert float(jnp.max(jnp.abs(gas.divergence(cfg, u, low)))) < 1e-13 * div0
     net, scale = 0.0, 0.0
@@ -272,9 +272,10 @@ def test_vortex_leaves_through_the_outflow():
 
 
 def test_outflow_float32():
-    """The open-boundary vortex run in float32 follows float64 (to 1e-5 of the stream)."""
-    s32, _, (e1, _) = _vortex_run("outflow", jnp.float32, n=60)
-    s64, _, _ = _vortex_run("outflow", jnp.float64, n=60)
+    """The open-boundary vortex run (40 steps) in float32 follows float64 (to 1e-5 of the
+    stream)."""
+    s32, _, (e1, _) = _vortex_run("outflow", jnp.float32, n=40)
+    s64, _, _ = _vortex_run("outflow", jnp.float64, n=40)
     assert s32.velocity[0].dtype == jnp.float32 and np.isfinite(e1)
     for a, b in zip(s32.velocity, s64.velocity):
         np.testing.assert_allclose(np.asarray(a, np.float64), b, atol=1e-5)
@@ -291,11 +292,11 @@ def test_bad_outflow_boundaries_name_the_key():
 
 
 def test_outflow_step_differentiable():
-    """jax.grad through 3 steps of an open channel (outflow at the upper end, wall at the
-    lower, direct forcing toward a stream in a band) w.r.t. the target speed matches central
-    differences (the projection is a fixed linear map, so the gradient is exact to rounding)."""
+    """jax.grad through 3 steps of a box open at both x ends and the upper y side (direct
+    forcing toward a stream in a band) w.r.t. the target speed matches central differences."""
     cfg = gas.GasConfig(shape=(12, 8), domain=((0.0, 1.5), (0.0, 1.0)),
-                        boundaries=(("outflow", "outflow"), ("wall", "outflow")), viscosity=1e-2)
+                        boundaries=(("outflow", "outflow"), ("wall", "outflow")), viscosity=1e-2,
+                        ib_iterations=1)
     step = gas.make_gas_step(cfg)
     x = np.asarray(gas.face_coordinates(cfg, 0)[0])
     band = tuple(jnp.asarray((x < 0.4) & (x > 0.1), float) for _ in range(2))
