@@ -46,6 +46,20 @@ def test_rejects_cell_not_dividing_the_box():
     assert openfoam_jet.mesh_layout(jet, 2.5e-5) == (120, (30, 20, 30))
 
 
+@pytest.mark.parametrize("lateral,n_wall,n_outlet", [("wall", 4, 3), ("outflow", 2, 5)])
+def test_case_patches_follow_lateral_boundary(tmp_path, lateral, n_wall, n_outlet):
+    """The nozzle plate (x = 0 beside the opening) is always wall, the far end always outlet; the
+    sides y = +-H/2 go with jet2d's gas_boundaries across the jet; the opening is the inlet."""
+    import dataclasses
+    import re
+    jet = dataclasses.replace(openfoam_jet.jet_from_config(), lateral=lateral)
+    openfoam_jet.write_case(str(tmp_path), jet, 5e-5, 1e-5, 1e-6, (2.5e-4, 0.0))
+    txt = (tmp_path / "system" / "blockMeshDict").read_text()
+    faces = {m[0]: len(re.findall(r"\(\d+ \d+ \d+ \d+\)", m[1]))
+             for m in re.findall(r"(\w+) \{ type \w+; faces \((.*?)\); \}", txt)}
+    assert faces == {"inlet": 1, "outlet": n_outlet, "walls": n_wall, "frontAndBack": 6}
+
+
 @need_foam
 def test_generator_tiny_run(tmp_path):
     """50 um cells to 1e-5 s (~2 s): the inflow adds u w t of liquid (the inlet face carries
@@ -134,3 +148,5 @@ def test_compare_on_a_lattice_sheet(tmp_path):
     assert row["area_mps"] == pytest.approx(nx * ny * l0 ** 2)
     assert row["area_mps"] == pytest.approx(row["area_vof"], rel=0.05)
     assert row["pen_mps"] == row["pen_vof"] and row["drops_mps"] == row["drops_vof"] == 0
+    assert row["half_width_mps"] == pytest.approx(ny * l0 / 2)
+    assert ny * l0 / 2 <= row["half_width_vof"] < ny * l0 / 2 + l0

@@ -6,12 +6,16 @@ Case (scene coordinates of ``coupling.build_jet``: nozzle exit plane x = 0, jet 
 on y = 0; all sizes, speeds and fluid properties read from ``configs/jet2d.yaml``): the gas box
 0 < x < box_length, |y| < box_height / 2; three blockMesh blocks stacked in y so that the opening
 |y| < width / 2 of the exit plane is its own ``inlet`` patch (water, plug velocity u); the rest of
-x = 0 (the nozzle plate) and y = +-box_height / 2 are no-slip walls (as in jet2d); x = box_length is
-an open outlet (totalPressure p0 = 0, pressureInletOutletVelocity, inletOutlet alpha).  One cell
-in z (front/back empty), uniform square cells h.  The box starts with still air.
+x = 0 is the nozzle plate (no-slip wall; in jet2d the gas faces upstream of the exit beside the
+opening are solid); x = box_length is an open outlet (totalPressure p0 = 0,
+pressureInletOutletVelocity, inletOutlet alpha); y = +-box_height / 2 are walls or open outlets
+as jet2d's ``geometry.gas_boundaries`` across the jet (``wall`` / ``outflow``; the older default,
+a periodic jet axis with walls across, gives walls).  One cell in z (front/back empty), uniform
+square cells h.  The box starts with still air.
 
     python scripts/vof/openfoam_jet.py run --cell 1.25e-5 --out mpsjax/data/jet2d_openfoam_h12
     python scripts/vof/openfoam_jet.py compare jet2d_openfoam_h12 /tmp/jet2d --png docs/figures/jet2d_vs_vof.png
+    python scripts/vof/openfoam_jet.py spread
 
 Reference extras beyond the common layout (scripts/vof/extract.py): ``series.csv`` holds
 ``penetration`` (furthest alpha = 0.5 crossing from the exit plane along x), ``n_droplets``
@@ -59,6 +63,7 @@ class Jet:
     t_end: float
     output_every: float
     l0: float
+    lateral: str = "wall"        # y = +-box_height/2: 'wall' or 'outflow' (jet2d gas_boundaries[1])
 
     def as_dict(self):
         return dataclasses.asdict(self)
@@ -74,12 +79,16 @@ def jet_from_config(path=CONFIG):
         raise ValueError(f"{path}: scene is {cfg['scene']!r}, this generator is for jet2d")
     sc = SCENES["jet2d"]
     g = sc.geom(cfg)
+    bnd = g.get("gas_boundaries") or ["periodic", "wall"]
+    if bnd[1] not in ("wall", "outflow"):
+        raise ValueError(f"{path}: geometry.gas_boundaries across the jet is {bnd[1]!r}; the VOF case "
+                         "has 'wall' or 'outflow' sides")
     return Jet(width=g["width"], velocity=g["velocity"], box_length=g["box_length"],
                box_height=g["box_height"], rho_l=cfg["fluid"]["density"],
                nu_l=cfg["fluid"]["viscosity"], rho_g=g["gas_density"], nu_g=g["gas_viscosity"],
                sigma=cfg["fluid"]["surface_tension"], t_end=float(sc.setting(cfg, "time.t_end")),
                output_every=float(cfg["output"]["interval"]),
-               l0=float(sc.setting(cfg, "particles.spacing")))
+               l0=float(sc.setting(cfg, "particles.spacing")), lateral=bnd[1])
 
 
 def _cells(length, h, what):
@@ -117,6 +126,8 @@ def write_case(case, jet, h, t_end, write_every, probe):
              "z-": (0, 3, 2, 1), "z+": (4, 5, 6, 7)}[which]
         return "(" + " ".join(str(p[i]) for i in k) + ")"
 
+    sides = f" {face(0, 'y-')} {face(2, 'y+')}"
+    open_sides, wall_sides = (sides, "") if jet.lateral == "outflow" else ("", sides)
     blocks = "\n".join(f"    hex ({' '.join(map(str, hexv(b)))}) ({nx} {nys[b]} 1) simpleGrading (1 1 1)"
                        for b in range(3))
     _foam(f"{case}/system/blockMeshDict", "dictionary", "blockMeshDict", f"""
@@ -129,8 +140,8 @@ blocks
 boundary
 (
     inlet {{ type patch; faces ({face(1, 'x-')}); }}
-    outlet {{ type patch; faces ({face(0, 'x+')} {face(1, 'x+')} {face(2, 'x+')}); }}
-    walls {{ type wall; faces ({face(0, 'x-')} {face(2, 'x-')} {face(0, 'y-')} {face(2, 'y+')}); }}
+    outlet {{ type patch; faces ({face(0, 'x+')} {face(1, 'x+')} {face(2, 'x+')}{open_sides}); }}
+    walls {{ type wall; faces ({face(0, 'x-')} {face(2, 'x-')}{wall_sides}); }}
     frontAndBack {{ type empty; faces ({' '.join(face(b, s) for b in range(3) for s in ('z-', 'z+'))}); }}
 );
 """)
@@ -313,10 +324,11 @@ def run(h, out=None, t_end=None, write_every=1e-6, contour_every=None, config=CO
         "contour_every_s": contour_every, "series_every_s": write_every,
         "contour_times_empty": empty,
         "coordinates": "scene coordinates of mpsjax/coupling.build_jet (exit plane x = 0, axis y = 0)",
-        "boundaries": "inlet: U = (u 0 0), alpha 1, fixedFluxPressure; walls (nozzle plate x = 0 beside "
-                      "the opening, y = +-box_height/2): noSlip, zeroGradient alpha, fixedFluxPressure; "
-                      "outlet x = box_length: totalPressure p0 = 0, pressureInletOutletVelocity, "
-                      "inletOutlet alpha",
+        "boundaries": ("inlet: U = (u 0 0), alpha 1, fixedFluxPressure; walls (nozzle plate x = 0 beside "
+                       "the opening" + (", y = +-box_height/2" if jet.lateral == "wall" else "") +
+                       "): noSlip, zeroGradient alpha, fixedFluxPressure; outlet (x = box_length" +
+                       (", y = +-box_height/2" if jet.lateral == "outflow" else "") +
+                       "): totalPressure p0 = 0, pressureInletOutletVelocity, inletOutlet alpha"),
         "notes": ("maxCo = maxAlphaCo = 0.5; damBreak schemes; pressure_centre is p at the probe on the "
                   "jet axis (cellPoint); series: penetration = max x of the alpha = 0.5 crossings, "
                   "n_droplets / droplet_area = face-connected alpha > 0.5 cell regions not touching "
@@ -357,7 +369,8 @@ def compare(ref, run_dir, png=None):
     u t; free-surface particles (fluid, B = 0, downstream of the exit x > 0) to the VOF contour
     (``metrics.surface_distance`` with segments of 1.5 cells, mean/max in l0); liquid area
     downstream of the exit (MPS: fluid particles with x > 0 times l0^2; VOF: volume.csv);
-    detached droplets (MPS probe n_droplets, VOF series).  Returns the rows (dicts); with
+    detached droplets (MPS probe n_droplets, VOF series); largest half-width |y| of the liquid
+    (the tip rim; MPS: particle centres + l0/2).  Returns the rows (dicts); with
     ``png``, a Fig. 14-style figure (MPS particles over the VOF contour at each time, and
     penetration / (u t) over time)."""
     sys.path.insert(0, ROOT)
@@ -386,6 +399,8 @@ def compare(ref, run_dir, png=None):
             "area_vof": float(np.interp(t, *r.volume.T)),
             "drops_mps": int(probes["n_droplets"][k]),
             "drops_vof": int(np.interp(t, *r.series["n_droplets"].T)),
+            "half_width_mps": float(np.abs(pts[fluid & (pts[:, 0] > 0), 1]).max() + 0.5 * jet.l0),
+            "half_width_vof": float(np.abs(c[:, 1]).max()),
         })
     if not rows:
         raise ValueError(f"no common times between {run_dir} snapshots and the contours of {r.name}")
@@ -398,6 +413,9 @@ def _figure(png, r, jet, snaps, probes, rows):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    step = -(-len(rows) // 5)                      # at most 5 snapshot panels, the last included
+    rows = rows[::-1][::step][::-1]
+    xmax = 1e3 * max(w["pen_vof"] for w in rows) + 0.25
     n = len(rows)
     ncol = 2
     nrow = (n + 1 + ncol - 1) // ncol
@@ -413,7 +431,7 @@ def _figure(png, r, jet, snaps, probes, rows):
                               ((kind == 0) & (B == 0), "tab:red", "MPS free surface")):
             ax.plot(pts[sel, 0] * mm, pts[sel, 1] * mm, "o", ms=3, mfc=col, mec="none", label=lab)
         ax.plot(c[:, 0] * mm, c[:, 1] * mm, ".", ms=1.5, color="k", label="VOF alpha = 0.5")
-        ax.set_xlim(-0.3, 1.25)
+        ax.set_xlim(-0.3, xmax)
         ax.set_ylim(-0.5, 0.5)
         ax.set_aspect("equal")
         ax.set_title(f"t = {row['t'] * 1e6:.0f} µs: surface distance mean {row['surf_mean_l0']:.2f}, "
@@ -447,12 +465,40 @@ def _figure(png, r, jet, snaps, probes, rows):
 def table(rows):
     """Markdown table of ``compare`` rows."""
     out = [("| t [µs] | u t [mm] | penetration MPS [mm] | penetration VOF [mm] | surface distance mean / max [l0] "
-            "| liquid area x > 0 MPS / VOF [mm²] | droplets MPS / VOF |"),
-           "|---|---|---|---|---|---|---|"]
+            "| liquid area x > 0 MPS / VOF [mm²] | max half-width MPS / VOF [mm] | droplets MPS / VOF |"),
+           "|---|---|---|---|---|---|---|---|"]
     for w in rows:
         out.append(f"| {w['t'] * 1e6:.0f} | {w['ut'] * 1e3:.3f} | {w['pen_mps'] * 1e3:.3f} | {w['pen_vof'] * 1e3:.3f} "
                    f"| {w['surf_mean_l0']:.2f} / {w['surf_max_l0']:.2f} | {w['area_mps'] * 1e6:.4f} / "
-                   f"{w['area_vof'] * 1e6:.4f} | {w['drops_mps']} / {w['drops_vof']} |")
+                   f"{w['area_vof'] * 1e6:.4f} | {w['half_width_mps'] * 1e3:.3f} / {w['half_width_vof'] * 1e3:.3f} "
+                   f"| {w['drops_mps']} / {w['drops_vof']} |")
+    return "\n".join(out)
+
+
+def spread(names=None):
+    """The jet references against the finest one (their own uncertainty): at every common contour
+    time, penetration of each and the distance of its alpha = 0.5 points to the finest one's
+    contour (segments of 1.5 fine cells; mean / max in um).  Markdown table."""
+    sys.path.insert(0, ROOT)
+    from mpsjax import metrics, references
+    names = names or [n for n in references.names() if references.load(n).provenance["case"] == "jet2d"]
+    refs = sorted((references.load(n) for n in names), key=lambda r: r.provenance["cell_size_m"])
+    fine = refs[0]
+    hf = fine.provenance["cell_size_m"]
+    out = [(f"| reference | cell [um] | steps | wall [s] | t [us] | penetration [mm] | "
+            f"surface distance to {fine.name} mean / max [um] | detached regions |"),
+           "|---|---|---|---|---|---|---|---|"]
+    for r in refs:
+        p = r.provenance
+        for t in sorted(r.contours):
+            if not any(abs(t - c) < 1e-12 for c in fine.contours):
+                continue
+            pen = np.interp(t, *r.series["penetration"].T)
+            nd = int(np.interp(t, *r.series["n_droplets"].T))
+            d = "–" if r is fine else "{:.2f} / {:.2f}".format(*(
+                1e6 * x for x in metrics.surface_distance(r.contour(t), fine.contour(t), 1.0, link=1.5 * hf)))
+            out.append(f"| {r.name} | {p['cell_size_m'] * 1e6:g} | {p['steps']} | {p['wall_time_s']:.0f} "
+                       f"| {t * 1e6:.0f} | {pen * 1e3:.4f} | {d} | {nd} |")
     return "\n".join(out)
 
 
@@ -471,8 +517,12 @@ def main(argv=None):
     c.add_argument("reference", help="reference name (mpsjax/data) or folder")
     c.add_argument("run_dir", help="output folder of `mpsjax run configs/jet2d.yaml --out ...`")
     c.add_argument("--png", default=None)
+    sp = sub.add_parser("spread", help="the shipped jet references against the finest one")
+    sp.add_argument("names", nargs="*", help="reference names (default: all jet2d ones)")
     a = ap.parse_args(argv)
-    if a.cmd == "run":
+    if a.cmd == "spread":
+        print(spread(a.names))
+    elif a.cmd == "run":
         prov = run(a.cell, a.out, a.t_end, a.write_every, config=a.config, work=a.work, keep=a.keep)
         print(json.dumps({k: prov[k] for k in ("cell_size_m", "mesh", "wall_time_s", "steps")}))
     else:
