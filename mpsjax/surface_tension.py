@@ -35,9 +35,10 @@ def normals(model, pairs, fluid):
     g = jnp.sum(w[..., None] * e, axis=1)
     for _ in range(NORMAL_SMOOTHING):
         g = g + jnp.sum(w[..., None] * op.gather(g, pairs), axis=1)
-    gabs = jnp.sqrt(jnp.sum(g * g, axis=-1))
-    ok = fluid & (gabs > 0)
-    return jnp.where(ok[:, None], -g / jnp.where(ok, gabs, 1.0)[:, None], 0.0), w
+    g2 = jnp.sum(g * g, axis=-1)
+    ok = fluid & (g2 > 0)
+    gabs = jnp.sqrt(jnp.where(ok, g2, 1.0))   # sqrt only of g2 > 0: a finite derivative everywhere
+    return jnp.where(ok[:, None], -g / gabs[:, None], 0.0), w
 
 
 def curvature(model, pairs, fluid, surface):
