@@ -5,6 +5,9 @@ particles:
   spacing: 0.025                      # ~5000 particles
 time:
   t_end: 0.0076
+  courant: 0.3                        # 130 steps: semi-major +0.67% (0.2: 190 steps, -0.52%)
+pressure:
+  tolerance: 1.0e-6                   # the semi-axis is the same to 4 digits as with 1e-8
 geometry:
   radius: 1.0
   strain_rate: 100.0
