@@ -366,8 +366,6 @@ def run(config=None, out_dir=None, *, resume=False, progress=None, handle_signal
 
     gas_hooks = {}
     if "gas" in b.model.effects:
-        # the coupled driver has no checkpoints: a signal must stop it the usual way
-        handle_signals = False
         gas_hooks["on_coupled"] = lambda cs: write_gas(out, b.scene.extra["gas"], cs.gas)
     show = sys.stderr.isatty() if progress is None else bool(progress)
     bar = _Progress(b, show, float(run_state.carry.state.time) if run_state else 0.0)

@@ -52,6 +52,8 @@ def save(directory, run: RunState, extra: dict, keep=2) -> int:
     }
     if run.rows:
         arrays["rows"] = {k: np.concatenate([r[k] for r in run.rows]) for k in run.rows[0]}
+    if run.aux:
+        arrays["aux"] = run.aux
     meta = {
         "next_stop": run.next_stop, "reallocations": run.reallocations,
         "wall_time_s": run.wall_time_s, "compile_time_s": run.compile_time_s,
@@ -100,5 +102,5 @@ def restore(directory, step=None) -> tuple:
     carry = Carry(state=state, nbrs=nbrs, **{k: jnp.asarray(a["counters"][k]) for k in _COUNTERS})
     rows = [{k: np.asarray(v) for k, v in a["rows"].items()}] if "rows" in a else []
     run = RunState(carry, rows, int(meta["next_stop"]), int(meta["reallocations"]),
-                   float(meta["wall_time_s"]), float(meta["compile_time_s"]))
+                   float(meta["wall_time_s"]), float(meta["compile_time_s"]), a.get("aux"))
     return run, meta["extra"]

@@ -346,9 +346,12 @@ def simulate_coupled(b, progress=None, output_times=(), on_output=None, after_ch
     an overflowed neighbour list is redone with a larger list.  Stops as ``failed`` on a CG
     failure, non-finite values, gas sub-steps over gas.max_substeps, liquid outside the gas
     box, or an inflow error; as ``diverged`` on the velocity/pressure limits.  Snapshots
-    (``on_output``) at the chunk ends that pass an output time and at the end; checkpoints
-    (``after_chunk``, ``resume``) are not supported for gas scenes.  ``on_coupled(cstate)`` is
-    called with the final CoupledState (liquid and gas)."""
+    (``on_output``) at the chunk ends that pass an output time and at the end.
+    ``after_chunk(run)`` is called after every accepted chunk with an ``integrate.RunState``
+    whose ``aux`` holds the gas and inflow states (``mpsjax.checkpoint.save`` writes it); a true
+    return stops the run as ``interrupted``; ``resume`` (such a RunState, e.g. from
+    ``checkpoint.restore``) continues it exactly.  ``on_coupled(cstate)`` is called with the
+    final CoupledState (liquid and gas)."""
     import time as _time
 
     from . import inflow as inflow_mod
@@ -356,8 +359,6 @@ def simulate_coupled(b, progress=None, output_times=(), on_output=None, after_ch
     from .config import ConfigError
     from .integrate import Result
 
-    if resume is not None:
-        raise ConfigError("--resume: checkpoints are not supported for gas scenes")
     cfg, model, params = b.config, b.model, b.params
     extra = b.scene.extra
     nz, gcfg = extra["nozzle"], extra["gas"]
@@ -397,13 +398,17 @@ def simulate_coupled(b, progress=None, output_times=(), on_output=None, after_ch
                             capacity_factor=max(2.0, cfg["neighbors"]["capacity_factor"]),
                             backend=cfg["neighbors"]["backend"])
     ist = inflow_mod.init_state(nz, dtype)
+    rows, status, reason, realloc, steps = [], "completed", "", 0, 0
+    k_out = chunk = 0
+    wall0 = compile0 = 0.0
+    if resume is not None:
+        cs, nb, ist, chunk = _from_run_state(resume, gcfg)
+        rows, realloc, steps, k_out = list(resume.rows), resume.reallocations, int(resume.carry.steps), resume.next_stop
+        wall0, compile0 = resume.wall_time_s, resume.compile_time_s
     t_wall = _time.monotonic()
     compiled = run.lower(params, cs, nb, dt, ist).compile()
     compile_s = _time.monotonic() - t_wall
-    rows, status, reason, realloc, steps = [], "completed", "", 0, 0
     outs = sorted(t for t in output_times if 0 < t < t_end)
-    k_out = 0
-    chunk = 0
     while chunk < n_chunks:
         c_new, nb_new, ist_new, ((cinfo, crow), finfo) = compiled(params, cs, nb, dt, ist)
         if bool(nb_new.overflow) or bool(jnp.any(cinfo.step.overflow)):
@@ -446,14 +451,50 @@ def simulate_coupled(b, progress=None, output_times=(), on_output=None, after_ch
             while k_out < len(outs) and t >= outs[k_out] - 1e-12 * t_end:
                 k_out += 1
             on_output(cs.liquid, k_out)
+        if after_chunk is not None and chunk < n_chunks:
+            snap = _run_state(cs, nb, ist, rows, k_out, realloc, steps, chunk,
+                              wall0 + _time.monotonic() - t_wall - compile_s, compile0 + compile_s)
+            if after_chunk(snap):
+                status, reason = "interrupted", "stopped on request (checkpoint written)"
+                break
     if status == "completed" and on_output is not None:
         on_output(cs.liquid, len(outs) + 1)
     if on_coupled is not None:
         on_coupled(cs)
-    wall = _time.monotonic() - t_wall
+    wall = wall0 + _time.monotonic() - t_wall - compile_s
     allrows = {k: np.concatenate([r[k] for r in rows]) for k in rows[0]} if rows else {}
     it = allrows.get("cg_iterations", np.zeros(1))
     return Result(status=status, reason=reason, state=cs.liquid, rows=allrows, steps=steps,
                   cg_iterations_mean=float(np.mean(it)), cg_iterations_max=int(np.max(it)),
                   max_abs_pressure=float(np.max(allrows.get("p_abs_max", np.zeros(1)))),
-                  wall_time_s=wall, compile_time_s=compile_s, reallocations=realloc)
+                  wall_time_s=wall, compile_time_s=compile0 + compile_s, reallocations=realloc)
+
+
+def _run_state(cs, nb, ist, rows, k_out, realloc, steps, chunk, wall, compile_s):
+    """The coupled driver's position as an ``integrate.RunState`` (checkpointable): the liquid
+    and neighbour list in the carry, the gas and inflow states and the chunk index in ``aux``."""
+    from .integrate import RUNNING, Carry, RunState
+    it = np.concatenate([r["cg_iterations"] for r in rows]) if rows else np.zeros(1, np.int32)
+    pm = np.concatenate([r["p_abs_max"] for r in rows]) if rows else np.zeros(1)
+    carry = Carry(cs.liquid, nb, jnp.asarray(RUNNING, jnp.int32), jnp.asarray(steps, jnp.int32),
+                  jnp.asarray(int(np.sum(it)), jnp.int32), jnp.asarray(int(np.max(it)), jnp.int32),
+                  jnp.asarray(float(np.max(pm)), cs.liquid.position.dtype))
+    aux = {"gas": {**{f"u{i}": u for i, u in enumerate(cs.gas.velocity)},
+                   "pressure": cs.gas.pressure, "time": cs.gas.time},
+           "inflow": {"upstream": ist.upstream},
+           "driver": {"chunk": np.asarray(chunk, np.int32)}}
+    return RunState(carry, list(rows), k_out, realloc, wall, compile_s, aux)
+
+
+def _from_run_state(run, gcfg):
+    """(CoupledState, neighbour list, InflowState, chunk index) of a ``_run_state``."""
+    from .inflow import InflowState
+    aux = run.aux
+    if not aux or "gas" not in aux:
+        raise ValueError("resume: the checkpoint holds no gas state (not a gas scene's run)")
+    g = aux["gas"]
+    gs = gas_mod.GasState(velocity=tuple(jnp.asarray(g[f"u{i}"]) for i in range(gcfg.dim)),
+                          pressure=jnp.asarray(g["pressure"]), time=jnp.asarray(g["time"]))
+    cs = CoupledState(liquid=run.carry.state, gas=gs)
+    return (cs, run.carry.nbrs, InflowState(upstream=jnp.asarray(aux["inflow"]["upstream"])),
+            int(aux["driver"]["chunk"]))

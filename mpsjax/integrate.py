@@ -161,6 +161,7 @@ class RunState:
     reallocations: int = 0
     wall_time_s: float = 0.0
     compile_time_s: float = 0.0
+    aux: dict = None   # the coupled driver's gas and inflow states ({name: {field: array}})
 
 
 def stop_times(t_end, output_times=()):

@@ -192,3 +192,43 @@ def test_gradient_with_inflow_matches_finite_differences():
     fd = (float(loss(a + eps)[0]) - float(loss(a - eps)[0])) / (2 * eps)
     assert abs(fd) * float(a) > 1e-6 * float(e), (fd, float(e))   # alpha matters here
     assert abs(float(g) / fd - 1) < 1e-4, (float(g), fd)
+
+
+def test_jet2d_checkpoint_resume_is_bit_for_bit(tmp_path):
+    """The coupled driver checkpoints (liquid, neighbour list, gas and inflow states): a jet2d
+    run stopped after its 2nd chunk and resumed with ``mpsjax run --resume`` gives the
+    uninterrupted run's probes.csv and gas field exactly."""
+    import yaml
+    from mpsjax import checkpoint as ckpt
+    sets = ["time.t_end=1e-5", "time.chunk=5", "output.plots=false", "output.vtk=false",
+            "geometry.box_length=1e-3", "geometry.box_height=1e-3"]
+    cfg = mpsjax.load_config("configs/jet2d.yaml", overrides=sets)
+    full = mpsjax.run(cfg, tmp_path / "full", progress=False)
+    assert full["status"] == "completed", full["reason"]
+    part = tmp_path / "part"
+    part.mkdir()
+    (part / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
+    calls = []
+
+    def stop_after_two(rs):
+        calls.append(int(rs.carry.steps))
+        ckpt.save(part / "checkpoints", rs, {"snapshots": []})
+        return len(calls) == 2
+
+    res = mpsjax.simulate(mpsjax.build(cfg), after_chunk=stop_after_two)
+    assert res.status == "interrupted" and calls == [5, 10]
+    resumed = mpsjax.run(None, part, resume=True, progress=False)
+    assert resumed["status"] == "completed" and resumed["steps"] == full["steps"] == 20
+    assert (part / "probes.csv").read_text() == (tmp_path / "full" / "probes.csv").read_text()
+    from vtkmodules.vtkIOXML import vtkXMLImageDataReader
+    from vtkmodules.util.numpy_support import vtk_to_numpy
+    fields = []
+    for d in (tmp_path / "full", part):
+        r = vtkXMLImageDataReader()
+        r.SetFileName(str(d / "gas.vti"))
+        r.Update()
+        cd = r.GetOutput().GetCellData()
+        fields.append([vtk_to_numpy(cd.GetArray(i)) for i in range(cd.GetNumberOfArrays())])
+    assert len(fields[0]) >= 2
+    for a, c in zip(*fields):
+        assert np.array_equal(a, c)
