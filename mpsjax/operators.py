@@ -49,28 +49,25 @@ def pairs(position, idx, active, far) -> Pairs:
     return Pairs(j=jj, rij=rij, r=r, valid=valid)
 
 
-def compact(p: Pairs, radius, capacity, far):
-    """Keep only the pairs closer than ``radius``, packed into ``capacity`` slots per particle.
+def compact(position, idx, active, radius, capacity, far):
+    """Pairs of the neighbours closer than ``radius``, packed into ``capacity`` slots per particle.
 
-    The skin list is built for r_search + skin; the step's operators (above all the CG matvec)
-    run on this tighter list.  Returns (pairs, overflow): overflow is True if some particle has
-    more than ``capacity`` such neighbours (the step must then be discarded)."""
+    The skin list ``idx`` is built for r_search + skin; the step's operators (above all the CG
+    matvec) run on this tighter list.  Only the indices are packed (a rank and one scatter);
+    the pair geometry is then gathered afresh on the tight list (gathering the skin list's
+    geometry instead made XLA recompute it inside every gather: 3x slower on CPU).  Returns
+    (pairs, overflow): overflow is True if some particle has more than ``capacity`` such
+    neighbours (the step must then be discarded)."""
+    p = pairs(position, idx, active, far)
     n, k = p.j.shape
     keep = p.valid & (p.r < radius)
     rank = jnp.cumsum(keep, axis=1, dtype=jnp.int32) - 1
     counts = jnp.sum(keep, axis=1)  # not rank[:, -1]: that makes XLA fuse the scan twice
     lin = jnp.where(keep & (rank < capacity), jnp.arange(n)[:, None] * capacity + rank, n * capacity)
-    src = jnp.full((n * capacity,), n * k, jnp.int32).at[lin.reshape(-1)].set(
-        jnp.arange(n * k, dtype=jnp.int32), mode="drop", unique_indices=True).reshape(n, capacity)
-    ok = src < n * k
-    src = jnp.where(ok, src, 0)
-
-    def pick(a):  # flat scalar gathers
-        return a.reshape(-1)[src]
-
-    rij = jnp.stack([pick(p.rij[..., a]) for a in range(p.rij.shape[-1])], axis=-1)
-    return Pairs(j=jnp.where(ok, pick(p.j), 0), rij=jnp.where(ok[..., None], rij, 0.0),
-                 r=jnp.where(ok, pick(p.r), far), valid=ok), jnp.max(counts) > capacity
+    tight = jnp.full((n * capacity,), n, jnp.int32).at[lin.reshape(-1)].set(
+        jnp.where(keep, idx, n).reshape(-1).astype(jnp.int32), mode="drop",
+        unique_indices=True).reshape(n, capacity)
+    return pairs(position, tight, active, far), jnp.max(counts) > capacity
 
 
 def gather(values, p: Pairs):

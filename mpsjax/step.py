@@ -56,7 +56,7 @@ def make_step(model: Model):
         # 1. explicit part
         over0 = jnp.asarray(False)
         if needs_p0:
-            p0, over0 = op.compact(op.pairs(x, idx, state.active, model.far), model.r_search,
+            p0, over0 = op.compact(x, idx, state.active, model.r_search,
                                    cap, model.far)
         u_star = u
         if effect_fns:
@@ -65,7 +65,7 @@ def make_step(model: Model):
         x_star = jnp.where(fluid[:, None], x + dt * u_star, x)
 
         # 2. pressure Poisson equation at r*
-        p1, over1 = op.compact(op.pairs(x_star, idx, state.active, model.far), model.r_search,
+        p1, over1 = op.compact(x_star, idx, state.active, model.r_search,
                                cap, model.far)
         pm = p1.valid & carries_p[:, None] & carries_p[p1.j]
         n_star = op.number_density(p1, kernel, model.re_n)
