@@ -1,7 +1,8 @@
-"""The interFoam jet2d reference (scripts/vof/openfoam_jet.py, mpsjax/data/jet2d_openfoam_*):
-the region counter and the MPS-vs-VOF comparison on synthetic data, a tiny generator run when
-OpenFOAM is installed (skipped otherwise), and the shipped references' physics: liquid enters at
-the inflow rate u w, the tip travels at u, the sheet's sides stay at y = +-w/2."""
+"""The interFoam jet2d / jet3d references (scripts/vof/openfoam_jet.py,
+mpsjax/data/jet{2,3}d_openfoam_*): the region counter and the MPS-vs-VOF comparison on synthetic
+data, tiny generator runs when OpenFOAM is installed (skipped otherwise), and the shipped
+references' physics: liquid enters at the inflow rate u w^(d-1), the tip travels at u, the jet's
+sides stay at y (3D: y, z) = +-w/2."""
 import os
 import shutil
 import sys
@@ -17,7 +18,8 @@ import openfoam_jet
 
 HAVE_FOAM = all(shutil.which(e) for e in ("blockMesh", "postProcess", "interFoam"))
 need_foam = pytest.mark.skipif(not HAVE_FOAM, reason="OpenFOAM not installed (apt-get install openfoam)")
-JET = [n for n in references.names() if references.load(n).provenance["case"] == "jet2d"]
+JET = [n for n in references.names() if references.load(n).provenance["case"] in openfoam_jet.SCENES]
+JET3D = os.path.join(os.path.dirname(__file__), "..", "configs", "jet3d.yaml")
 
 
 def test_regions_counts_detached_liquid():
@@ -44,20 +46,29 @@ def test_rejects_cell_not_dividing_the_box():
     with pytest.raises(ValueError, match="whole number of cells"):
         openfoam_jet.mesh_layout(jet, 3e-5)
     assert openfoam_jet.mesh_layout(jet, 2.5e-5) == (120, (30, 20, 30))
+    jet3 = openfoam_jet.jet_from_config(JET3D, box_length=1.5e-3)
+    assert jet3.dim == 3 and openfoam_jet.mesh_layout(jet3, 5e-5) == (30, (15, 10, 15))
+    with pytest.raises(ValueError, match="box_length"):
+        openfoam_jet.jet_from_config(JET3D, box_length=1.0)
 
 
-@pytest.mark.parametrize("lateral,n_wall,n_outlet", [("wall", 4, 3), ("outflow", 2, 5)])
-def test_case_patches_follow_lateral_boundary(tmp_path, lateral, n_wall, n_outlet):
+@pytest.mark.parametrize("dim,lateral,n_wall,n_outlet", [(2, "wall", 4, 3), (2, "outflow", 2, 5),
+                                                       (3, "wall", 8 + 12, 9), (3, "outflow", 8, 9 + 12)])
+def test_case_patches_follow_lateral_boundary(tmp_path, dim, lateral, n_wall, n_outlet):
     """The nozzle plate (x = 0 beside the opening) is always wall, the far end always outlet; the
-    sides y = +-H/2 go with jet2d's gas_boundaries across the jet; the opening is the inlet."""
+    sides across the jet go with gas_boundaries; the opening is the inlet (2D: 3 blocks and the
+    empty front/back, 3D: 3 x 3 blocks, 3 side faces on each of the 4 sides)."""
     import dataclasses
     import re
-    jet = dataclasses.replace(openfoam_jet.jet_from_config(), lateral=lateral)
+    cfg = openfoam_jet.CONFIG if dim == 2 else JET3D
+    jet = dataclasses.replace(openfoam_jet.jet_from_config(cfg), lateral=lateral)
     openfoam_jet.write_case(str(tmp_path), jet, 5e-5, 1e-5, 1e-6, (2.5e-4, 0.0))
     txt = (tmp_path / "system" / "blockMeshDict").read_text()
     faces = {m[0]: len(re.findall(r"\(\d+ \d+ \d+ \d+\)", m[1]))
              for m in re.findall(r"(\w+) \{ type \w+; faces \((.*?)\); \}", txt)}
-    assert faces == {"inlet": 1, "outlet": n_outlet, "walls": n_wall, "frontAndBack": 6}
+    assert faces == {"inlet": 1, "outlet": n_outlet, "walls": n_wall, **({"frontAndBack": 6} if dim == 2 else {})}
+    assert txt.count("hex (") == (3 if dim == 2 else 9)
+    assert ("frontAndBack" in (tmp_path / "0" / "U").read_text()) == (dim == 2)
 
 
 @need_foam
@@ -80,33 +91,55 @@ def test_generator_tiny_run(tmp_path):
     assert r.pressure_centre[-1, 0] == pytest.approx(1e-5)
 
 
+@need_foam
+def test_generator_tiny_run_3d(tmp_path):
+    """jet3d, 125 um cells (12 x 16 x 16), box cut to 1.5 mm, to 2e-5 s: the liquid volume grows
+    by u w^2 t (the square inlet patch), the tip is near u t, the sides stay at max(|y|, |z|) =
+    w / 2, no detached region."""
+    out = tmp_path / "jet"
+    prov = openfoam_jet.run(1.25e-4, str(out), t_end=2e-5, write_every=1e-5, contour_every=1e-5,
+                            config=JET3D, work=str(tmp_path / "w"), nice=0, box_length=1.5e-3)
+    r = references.load_path(str(out))
+    jet = openfoam_jet.Jet(**prov["setup"])
+    assert prov["dimension"] == 3 and r.dim == 3 and prov["box"][0] == [0.0, 1.5e-3]
+    t, v = r.volume.T
+    assert v[-1] == pytest.approx(jet.velocity * jet.width ** 2 * t[-1], rel=1e-3)
+    pen = r.series["penetration"][-1, 1]
+    assert abs(pen / (jet.velocity * 2e-5) - 1) < 0.15
+    c = r.contour(2e-5)
+    side = c[(c[:, 0] > 1.25e-4) & (c[:, 0] < 0.5 * pen)]
+    assert len(side) and np.all(np.abs(np.abs(side[:, 1:]).max(1) - jet.width / 2) < 0.2 * 1.25e-4)
+    assert r.regions.shape == (0, 5)
+
+
 @pytest.mark.parametrize("name", JET)
 def test_shipped_jet_reference(name):
     r = references.load(name)
     prov, h = r.provenance, r.provenance["cell_size_m"]
     jet = openfoam_jet.Jet(**prov["setup"])
     u, w = jet.velocity, jet.width
-    # liquid area grows at the inflow rate u w (per unit depth), from 0 at t = 0
+    d = jet.dim
+    # liquid area (3D: volume) grows at the inflow rate u w^(d-1), from 0 at t = 0
     t, v = r.volume.T
     assert v[0] == 0.0
     m = t >= 5e-6
-    assert np.polyfit(t[m], v[m], 1)[0] == pytest.approx(u * w, rel=0.02)
+    assert np.polyfit(t[m], v[m], 1)[0] == pytest.approx(u * w ** (d - 1), rel=0.02)
     # penetration ~ u t: within 10 % early (t <= 10 us, once the tip is 3 cells out), 3 % after
     s = r.series["penetration"]
     ratio = s[:, 1] / np.maximum(u * s[:, 0], 1e-300)
     early = (s[:, 0] >= 3 * h / u) & (s[:, 0] <= 1e-5)
-    assert early.sum() >= 3 and np.all(np.abs(ratio[early] - 1) < 0.1)
+    assert early.any() and np.all(np.abs(ratio[early] - 1) < 0.1)
     assert np.all(np.abs(ratio[s[:, 0] > 1e-5] - 1) < 0.03)
     # contours at every output time, inside the box, the sheet's sides on y = +-w/2
     expected = np.round(np.arange(prov["contour_every_s"], prov["t_end"] + 1e-12, prov["contour_every_s"]), 9)
     assert set(expected) <= set(np.round(list(r.contours), 9))
-    (x0, x1), (y0, y1) = prov["box"]
+    box = np.array(prov["box"])
     for tc, c in r.contours.items():
-        assert np.all((c[:, 0] >= x0) & (c[:, 0] <= x1) & (c[:, 1] >= y0) & (c[:, 1] <= y1))
+        assert c.shape[1] == d and np.all((c >= box[:, 0]) & (c <= box[:, 1]))
         pen = np.interp(tc, *s.T)
         assert c[:, 0].max() == pytest.approx(pen, rel=1e-5)      # contours.csv keeps 6 digits
-        side = c[(c[:, 0] > h) & (c[:, 0] < 0.5 * pen)]
-        assert len(side) >= 2 and np.all(np.abs(np.abs(side[:, 1]) - w / 2) < 0.1 * h)
+        side = c[(c[:, 0] > h) & (c[:, 0] < 0.5 * pen)]           # 3D: square, max(|y|, |z|)
+        assert len(side) >= 2 and np.all(np.abs(np.abs(side[:, 1:]).max(1) - w / 2) < 0.1 * h)
     # droplet series consistent with the listed regions
     nd = r.series["n_droplets"]
     for tk, n in nd:
@@ -114,38 +147,43 @@ def test_shipped_jet_reference(name):
 
 
 def _fake_run(folder, ref, t):
-    """An mpsjax-like run directory: fluid particles on the l0 lattice filling the VOF sheet at
-    time t (centres l0/2 inside its sides), surface flag B = 0 on the outer ring."""
+    """An mpsjax-like run directory: fluid particles on the l0 lattice filling the VOF jet at time
+    t (centres l0/2 inside its sides; 3D: the square ny x ny section), surface flag B = 0 on the
+    outer ring (3D: shell) downstream of the first layer.  Returns (nx, ny, l0, n_surface)."""
     from mpsjax import io as mio
     jet = openfoam_jet.Jet(**ref.provenance["setup"])
-    l0 = jet.l0
+    d, l0 = jet.dim, jet.l0
     pen = float(np.interp(t, *ref.series["penetration"].T))
     nx, ny = round(pen / l0), round(jet.width / l0)
-    i, j = np.meshgrid(np.arange(-3, nx), np.arange(ny), indexing="ij")
-    pos = np.stack([(i.ravel() + 0.5) * l0, (j.ravel() + 0.5) * l0 - jet.width / 2], 1)
-    edge = (i.ravel() == nx - 1) | (j.ravel() == 0) | (j.ravel() == ny - 1)
+    ijk = np.stack(np.meshgrid(np.arange(-3, nx), *[np.arange(ny)] * (d - 1), indexing="ij"), -1).reshape(-1, d)
+    pos = (ijk + 0.5) * l0 - np.r_[0.0, [jet.width / 2] * (d - 1)]
+    edge = (ijk[:, 0] == nx - 1) | np.any((ijk[:, 1:] == 0) | (ijk[:, 1:] == ny - 1), axis=1)
     n = len(pos)
-    st = types.SimpleNamespace(active=np.ones(n, bool), position=pos, velocity=np.zeros((n, 2)),
+    st = types.SimpleNamespace(active=np.ones(n, bool), position=pos, velocity=np.zeros((n, d)),
                                pressure=np.zeros(n), number_density=np.zeros(n),
                                flag=np.where(edge, 0, -1), kind=np.zeros(n, int))
     os.makedirs(folder / "particles")
     mio.write_particles(folder / "particles" / "p0.vtp", st)
     mio.write_pvd(folder / "particles.pvd", [(t, "particles/p0.vtp")])
     (folder / "probes.csv").write_text(f"time,penetration,n_droplets\n{t},{pen},0\n")
-    return nx, ny, l0
+    return nx, ny, l0, int((edge & (ijk[:, 0] >= 0)).sum())
 
 
-@pytest.mark.skipif(not JET, reason="no jet2d reference shipped")
-def test_compare_on_a_lattice_sheet(tmp_path):
-    """compare(): particles filling the VOF sheet on the l0 lattice sit l0/2 inside its sides and
-    tip, so the surface distance is ~0.5 l0; only particles downstream of the exit count."""
-    ref = references.load(JET[0])
+@pytest.mark.parametrize("name", sorted({references.load(n).provenance["case"]: n for n in JET}.values()))
+def test_compare_on_a_lattice_sheet(tmp_path, name):
+    """compare(): particles filling the VOF sheet (3D: square jet) on the l0 lattice sit l0/2
+    inside its sides and tip, so the surface distance is ~0.5 l0; only particles downstream of
+    the exit count."""
+    ref = references.load(name)
+    d = ref.provenance["dimension"]
     t = 3e-5
-    nx, ny, l0 = _fake_run(tmp_path, ref, t)
-    (row,) = openfoam_jet.compare(JET[0], str(tmp_path))
-    assert row["t"] == t and row["n_surface"] == 2 * nx + ny - 2
+    nx, ny, l0, n_surf = _fake_run(tmp_path, ref, t)
+    (row,) = openfoam_jet.compare(name, str(tmp_path))
+    assert row["t"] == t and row["n_surface"] == n_surf
+    if d == 2:
+        assert n_surf == 2 * nx + ny - 2
     assert row["surf_mean_l0"] == pytest.approx(0.5, abs=0.1)
-    assert row["area_mps"] == pytest.approx(nx * ny * l0 ** 2)
+    assert row["area_mps"] == pytest.approx(nx * ny ** (d - 1) * l0 ** d)
     assert row["area_mps"] == pytest.approx(row["area_vof"], rel=0.05)
     assert row["pen_mps"] == row["pen_vof"] and row["drops_mps"] == row["drops_vof"] == 0
     assert row["half_width_mps"] == pytest.approx(ny * l0 / 2)

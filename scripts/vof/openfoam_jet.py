@@ -46,11 +46,13 @@ from extract import iso_points, lattice_field, write_reference
 from openfoam import _foam, _read_list, version
 
 CONFIG = os.path.join(ROOT, "configs", "jet2d.yaml")
+SCENES = ("jet2d", "jet3d")
+SIDES = {2: "y = +-box_height/2", 3: "y, z = +-box_height/2"}
 
 
 @dataclasses.dataclass(frozen=True)
 class Jet:
-    """The jet2d set-up (SI units; nu kinematic)."""
+    """The jet2d / jet3d set-up (SI units; nu kinematic)."""
     width: float
     velocity: float
     box_length: float
@@ -63,32 +65,37 @@ class Jet:
     t_end: float
     output_every: float
     l0: float
-    lateral: str = "wall"        # y = +-box_height/2: 'wall' or 'outflow' (jet2d gas_boundaries[1])
+    lateral: str = "wall"        # sides across the jet: 'wall' or 'outflow' (gas_boundaries[1:])
+    dim: int = 2                 # 2: jet2d (one cell in z, empty), 3: jet3d (square opening)
 
     def as_dict(self):
         return dataclasses.asdict(self)
 
 
-def jet_from_config(path=CONFIG):
-    """The jet2d set-up of a config file (defaults of the jet2d scene filled in)."""
+def jet_from_config(path=CONFIG, box_length=None):
+    """The jet2d / jet3d set-up of a config file (defaults of its scene filled in); ``box_length``
+    cuts the box along x (3D: to what the jet reaches by t_end)."""
     sys.path.insert(0, ROOT)
     from mpsjax.api import load_config
-    from mpsjax.scenes import SCENES
+    from mpsjax.scenes import SCENES as SCENES_
     cfg = load_config(path)
-    if cfg["scene"] != "jet2d":
-        raise ValueError(f"{path}: scene is {cfg['scene']!r}, this generator is for jet2d")
-    sc = SCENES["jet2d"]
+    if cfg["scene"] not in SCENES:
+        raise ValueError(f"{path}: scene is {cfg['scene']!r}, this generator is for {' / '.join(SCENES)}")
+    sc = SCENES_[cfg["scene"]]
     g = sc.geom(cfg)
-    bnd = g.get("gas_boundaries") or ["periodic", "wall"]
-    if bnd[1] not in ("wall", "outflow"):
-        raise ValueError(f"{path}: geometry.gas_boundaries across the jet is {bnd[1]!r}; the VOF case "
-                         "has 'wall' or 'outflow' sides")
-    return Jet(width=g["width"], velocity=g["velocity"], box_length=g["box_length"],
+    bnd = list(g.get("gas_boundaries") or ["periodic"] + ["wall"] * (sc.dim - 1))
+    if len(set(bnd[1:])) != 1 or bnd[1] not in ("wall", "outflow"):
+        raise ValueError(f"{path}: geometry.gas_boundaries across the jet is {bnd[1:]!r}; the VOF case "
+                         "has all 'wall' or all 'outflow' sides")
+    if box_length is not None and not 0 < box_length <= g["box_length"]:
+        raise ValueError(f"box_length {box_length} must be in (0, geometry.box_length = {g['box_length']}]")
+    return Jet(width=g["width"], velocity=g["velocity"],
+               box_length=g["box_length"] if box_length is None else box_length,
                box_height=g["box_height"], rho_l=cfg["fluid"]["density"],
                nu_l=cfg["fluid"]["viscosity"], rho_g=g["gas_density"], nu_g=g["gas_viscosity"],
                sigma=cfg["fluid"]["surface_tension"], t_end=float(sc.setting(cfg, "time.t_end")),
                output_every=float(cfg["output"]["interval"]),
-               l0=float(sc.setting(cfg, "particles.spacing")), lateral=bnd[1])
+               l0=float(sc.setting(cfg, "particles.spacing")), lateral=bnd[1], dim=sc.dim)
 
 
 def _cells(length, h, what):
@@ -99,7 +106,8 @@ def _cells(length, h, what):
 
 
 def mesh_layout(jet, h):
-    """Cells along x and in the three y-blocks (below the opening, the opening, above)."""
+    """Cells along x and in the three blocks across (beside the opening, the opening, beside;
+    the same in y and, in 3D, z)."""
     side = 0.5 * (jet.box_height - jet.width)
     return (_cells(jet.box_length, h, "box length"),
             (_cells(side, h, "wall beside the opening"), _cells(jet.width, h, "opening"),
@@ -107,29 +115,43 @@ def mesh_layout(jet, h):
 
 
 def write_case(case, jet, h, t_end, write_every, probe):
+    """The interFoam case in ``case``: blockMesh blocks 3 (y) x 1 (z, one empty cell) in 2D,
+    3 x 3 in 3D, the middle block's x = 0 face the inlet.  Returns the depth (dz in 2D, 1 in 3D)
+    that turns the volume integral into the liquid area / volume."""
     nx, nys = mesh_layout(jet, h)
-    L, H, w, dz = jet.box_length, jet.box_height, jet.width, h
+    L, H, w = jet.box_length, jet.box_height, jet.width
     ys = (-H / 2, -w / 2, w / 2, H / 2)
-    # vertex (ix, iy, iz) -> index iz * 8 + iy * 2 + ix
-    verts = " ".join(f"({x:.10g} {y:.10g} {z:.10g})" for z in (-dz / 2, dz / 2) for y in ys for x in (0.0, L))
+    three = jet.dim == 3
+    zs = ys if three else (-h / 2, h / 2)
+    nzb = 3 if three else 1                        # blocks along z
+    # vertex (ix, iy, iz) -> index (iz * 4 + iy) * 2 + ix
+    verts = " ".join(f"({x:.10g} {y:.10g} {z:.10g})" for z in zs for y in ys for x in (0.0, L))
 
     def v(ix, iy, iz):
-        return iz * 8 + iy * 2 + ix
+        return (iz * 4 + iy) * 2 + ix
 
-    def hexv(b):      # hex of block b (between y levels b and b + 1), OpenFOAM vertex order
-        return [v(0, b, 0), v(1, b, 0), v(1, b + 1, 0), v(0, b + 1, 0),
-                v(0, b, 1), v(1, b, 1), v(1, b + 1, 1), v(0, b + 1, 1)]
+    def hexv(b, c):   # hex of block (b, c) (between y levels b, b + 1 and z levels c, c + 1)
+        return [v(0, b, c), v(1, b, c), v(1, b + 1, c), v(0, b + 1, c),
+                v(0, b, c + 1), v(1, b, c + 1), v(1, b + 1, c + 1), v(0, b + 1, c + 1)]
 
-    def face(b, which):    # block faces as in openfoam.py: x-, x+, y-, y+, z-, z+
-        p = hexv(b)
+    def face(b, c, which):    # block faces as in openfoam.py: x-, x+, y-, y+, z-, z+
+        p = hexv(b, c)
         k = {"x-": (0, 4, 7, 3), "x+": (1, 2, 6, 5), "y-": (0, 1, 5, 4), "y+": (3, 7, 6, 2),
              "z-": (0, 3, 2, 1), "z+": (4, 5, 6, 7)}[which]
         return "(" + " ".join(str(p[i]) for i in k) + ")"
 
-    sides = f" {face(0, 'y-')} {face(2, 'y+')}"
-    open_sides, wall_sides = (sides, "") if jet.lateral == "outflow" else ("", sides)
-    blocks = "\n".join(f"    hex ({' '.join(map(str, hexv(b)))}) ({nx} {nys[b]} 1) simpleGrading (1 1 1)"
-                       for b in range(3))
+    bl = [(b, c) for c in range(nzb) for b in range(3)]
+    mid = (1, 1 if three else 0)
+    sides = [face(0, c, "y-") for c in range(nzb)] + [face(2, c, "y+") for c in range(nzb)]
+    if three:
+        sides += [face(b, 0, "z-") for b in range(3)] + [face(b, 2, "z+") for b in range(3)]
+    open_sides, wall_sides = (sides, []) if jet.lateral == "outflow" else ([], sides)
+    outlet = [face(*b, "x+") for b in bl] + open_sides
+    walls = [face(*b, "x-") for b in bl if b != mid] + wall_sides
+    front = "" if three else (f"    frontAndBack {{ type empty; faces "
+                              f"({' '.join(face(b, 0, s) for b in range(3) for s in ('z-', 'z+'))}); }}\n")
+    blocks = "\n".join(f"    hex ({' '.join(map(str, hexv(b, c)))}) ({nx} {nys[b]} {nys[c] if three else 1}) "
+                       "simpleGrading (1 1 1)" for b, c in bl)
     _foam(f"{case}/system/blockMeshDict", "dictionary", "blockMeshDict", f"""
 convertToMeters 1;
 vertices ({verts});
@@ -139,11 +161,10 @@ blocks
 );
 boundary
 (
-    inlet {{ type patch; faces ({face(1, 'x-')}); }}
-    outlet {{ type patch; faces ({face(0, 'x+')} {face(1, 'x+')} {face(2, 'x+')}{open_sides}); }}
-    walls {{ type wall; faces ({face(0, 'x-')} {face(2, 'x-')}{wall_sides}); }}
-    frontAndBack {{ type empty; faces ({' '.join(face(b, s) for b in range(3) for s in ('z-', 'z+'))}); }}
-);
+    inlet {{ type patch; faces ({face(*mid, 'x-')}); }}
+    outlet {{ type patch; faces ({' '.join(outlet)}); }}
+    walls {{ type wall; faces ({' '.join(walls)}); }}
+{front});
 """)
     _foam(f"{case}/system/controlDict", "dictionary", "controlDict", f"""
 application interFoam; startFrom startTime; startTime 0; stopAt endTime; endTime {t_end:.10g};
@@ -192,7 +213,7 @@ sigma {jet.sigma:.6g};
           "simulationType laminar;\n")
     _foam(f"{case}/constant/g", "uniformDimensionedVectorField", "g",
           "dimensions [0 1 -2 0 0 0 0];\nvalue (0 0 0);\n")
-    empty = "frontAndBack { type empty; }"
+    empty = "" if three else "frontAndBack { type empty; }"
     _foam(f"{case}/0/p_rgh", "volScalarField", "p_rgh", f"""
 dimensions [1 -1 -2 0 0 0 0]; internalField uniform 0;
 boundaryField {{ inlet {{ type fixedFluxPressure; value uniform 0; }}
@@ -211,15 +232,15 @@ boundaryField {{ inlet {{ type fixedValue; value uniform 1; }}
                 walls {{ type zeroGradient; }}
                 outlet {{ type inletOutlet; inletValue uniform 0; value uniform 0; }} {empty} }}
 """)
-    return dz
+    return 1.0 if three else h
 
 
 def regions(grid, lo, h, level=0.5):
     """Connected regions of cells with alpha > level (face-connected) on the cell-centred lattice
-    ``grid`` (x first; lowest corner centre ``lo``).  The region(s) touching the first x column
-    are the jet attached to the inlet; the others are detached.  Returns (N, 1 + d) rows (area =
-    sum of alpha h^d over the region's cells, alpha-weighted centroid) of the detached regions,
-    largest first."""
+    ``grid`` (x first; lowest corner centre ``lo``; 2D or 3D).  The region(s) touching the first
+    x layer are the jet attached to the inlet; the others are detached.  Returns (N, 1 + d) rows
+    (area / volume = sum of alpha h^d over the region's cells, alpha-weighted centroid) of the
+    detached regions, largest first."""
     from scipy import ndimage
     g = np.nan_to_num(grid, nan=0.0)
     lab, n = ndimage.label(g > level)
@@ -243,20 +264,22 @@ def penetration(contour, exit_x=0.0):
 
 
 def run(h, out=None, t_end=None, write_every=1e-6, contour_every=None, config=CONFIG, work=None,
-        keep=False, nice=5):
-    """Write, run and extract the case at cell size ``h``; returns the provenance (and writes the
-    reference folder ``out`` if given)."""
+        keep=False, nice=5, box_length=None):
+    """Write, run and extract the case of ``config`` (jet2d or jet3d) at cell size ``h``; returns
+    the provenance (and writes the reference folder ``out`` if given)."""
     for exe in ("blockMesh", "postProcess", "interFoam"):
         if shutil.which(exe) is None:
             raise RuntimeError(f"{exe} not found (apt-get install openfoam)")
-    jet = jet_from_config(config)
+    jet = jet_from_config(config, box_length)
+    d = jet.dim
+    case_name = f"jet{d}d"
     t_end = jet.t_end if t_end is None else t_end
     contour_every = jet.output_every if contour_every is None else contour_every
     k = contour_every / write_every
     if abs(k - round(k)) > 1e-6:
         raise ValueError(f"contour_every {contour_every} must be a multiple of write_every {write_every}")
     probe = (0.5 * jet.width, 0.0)       # on the jet axis, half an opening downstream of the exit
-    case = work or tempfile.mkdtemp(prefix="openfoam_jet2d_")
+    case = work or tempfile.mkdtemp(prefix=f"openfoam_{case_name}_")
     dz = write_case(case, jet, h, t_end, write_every, probe)
     env = dict(os.environ, WM_PROJECT_DIR=os.environ.get("WM_PROJECT_DIR", "/usr/share/openfoam"))
     pre = ["nice", "-n", str(nice)] if nice else []
@@ -270,7 +293,7 @@ def run(h, out=None, t_end=None, write_every=1e-6, contour_every=None, config=CO
 
     sh("blockMesh")
     sh("postProcess", "-func", "writeCellCentres", "-time", "0")
-    centres = _read_list(os.path.join(case, "0", "C"), vector=True)[:, :2]
+    centres = _read_list(os.path.join(case, "0", "C"), vector=True)[:, :d]
     t0 = time.time()
     sh("interFoam")
     wall = time.time() - t0
@@ -280,15 +303,15 @@ def run(h, out=None, t_end=None, write_every=1e-6, contour_every=None, config=CO
     vol = np.loadtxt(glob.glob(os.path.join(case, "postProcessing", "volume", "*", "volFieldValue.dat"))[0],
                      comments="#", ndmin=2)
     vol = np.concatenate([[[0.0, 0.0]], vol[:, :2] / [1.0, dz]])        # t = 0: no liquid in the box
-    origin = np.array([0.0, -0.5 * jet.box_height])
+    origin = np.array([0.0] + [-0.5 * jet.box_height] * (d - 1))
     contours, empty, series, region_rows = {}, [], [], []
-    for d in sorted(glob.glob(os.path.join(case, "[0-9]*")), key=lambda p: float(os.path.basename(p))):
-        t = round(float(os.path.basename(d)), 12)
+    for tdir in sorted(glob.glob(os.path.join(case, "[0-9]*")), key=lambda p: float(os.path.basename(p))):
+        t = round(float(os.path.basename(tdir)), 12)
         if t == 0:
             series.append([0.0, 0.0, 0.0, 0.0])
             empty.append(0.0)
             continue
-        a = _read_list(os.path.join(d, "alpha.water"), vector=False)
+        a = _read_list(os.path.join(tdir, "alpha.water"), vector=False)
         grid, lo, off = lattice_field(centres, a, h, origin)
         if len(off) or np.isnan(grid).any():
             raise RuntimeError(f"t = {t}: cells off the uniform lattice (mesh is not uniform h = {h})")
@@ -306,52 +329,60 @@ def run(h, out=None, t_end=None, write_every=1e-6, contour_every=None, config=CO
            "(uniform initial fields, inflow through the inlet patch)")
     nx, nys = mesh_layout(jet, h)
     prov = {
-        "solver": "openfoam interFoam", "version": version(), "case": "jet2d",
-        "description": (f"2D liquid sheet {jet.width} m wide entering at {jet.velocity} m/s through the "
-                        f"nozzle exit plane x = 0 into still air (configs/jet2d.yaml)"),
-        "dimension": 2, "cell_size_m": h,
-        "mesh": f"{nx} x {sum(nys)} uniform cells ({nys[0]} + {nys[1]} + {nys[2]} across, "
-                f"three blocks, the middle one's x = 0 face the inlet)",
-        "box": [[0.0, jet.box_length], [-0.5 * jet.box_height, 0.5 * jet.box_height]],
+        "solver": "openfoam interFoam", "version": version(), "case": case_name,
+        "description": ((f"2D liquid sheet {jet.width} m wide" if d == 2 else
+                         f"3D square jet {jet.width} x {jet.width} m") +
+                        f" entering at {jet.velocity} m/s through the nozzle exit plane x = 0 into "
+                        f"still air ({os.path.relpath(config, ROOT)})"),
+        "dimension": d, "cell_size_m": h,
+        "mesh": f"{nx} x {sum(nys)}" + (f" x {sum(nys)}" if d == 3 else "") +
+                f" uniform cells ({nys[0]} + {nys[1]} + {nys[2]} across" + (" in y and z, 3 x 3" if d == 3
+                else ", three") + " blocks, the middle one's x = 0 face the inlet)",
+        "box": [[0.0, jet.box_length]] + [[-0.5 * jet.box_height, 0.5 * jet.box_height]] * (d - 1),
         "t_end": t_end, "command": cmd,
-        "generator": f"scripts/vof/openfoam_jet.py run --cell {h:g} --t-end {t_end:g}",
+        "generator": (f"scripts/vof/openfoam_jet.py run --config {os.path.relpath(config, ROOT)} --cell {h:g} "
+                      f"--t-end {t_end:g} --write-every {write_every:g} --contour-every {contour_every:g}" +
+                      (f" --box-length {box_length:g}" if box_length is not None else "")),
         "wall_time_s": round(wall, 2), "steps": steps, "setup": jet.as_dict(),
         "water": {"density": jet.rho_l, "viscosity": jet.rho_l * jet.nu_l},
         "air": {"density": jet.rho_g, "viscosity": jet.rho_g * jet.nu_g},
         "surface_tension": jet.sigma, "gravity": 0.0, "probe": list(probe),
         "inflow": {"velocity": jet.velocity, "width": jet.width, "exit_x": 0.0,
-                   "area_rate_m2_per_s": jet.velocity * jet.width},
+                   ("area_rate_m2_per_s" if d == 2 else "volume_rate_m3_per_s"):
+                   jet.velocity * jet.width ** (d - 1)},
         "contour_every_s": contour_every, "series_every_s": write_every,
         "contour_times_empty": empty,
         "coordinates": "scene coordinates of mpsjax/coupling.build_jet (exit plane x = 0, axis y = 0)",
         "boundaries": ("inlet: U = (u 0 0), alpha 1, fixedFluxPressure; walls (nozzle plate x = 0 beside "
-                       "the opening" + (", y = +-box_height/2" if jet.lateral == "wall" else "") +
+                       "the opening" + (", " + SIDES[d] if jet.lateral == "wall" else "") +
                        "): noSlip, zeroGradient alpha, fixedFluxPressure; outlet (x = box_length" +
-                       (", y = +-box_height/2" if jet.lateral == "outflow" else "") +
+                       (", " + SIDES[d] if jet.lateral == "outflow" else "") +
                        "): totalPressure p0 = 0, pressureInletOutletVelocity, inletOutlet alpha"),
         "notes": ("maxCo = maxAlphaCo = 0.5; damBreak schemes; pressure_centre is p at the probe on the "
                   "jet axis (cellPoint); series: penetration = max x of the alpha = 0.5 crossings, "
                   "n_droplets / droplet_area = face-connected alpha > 0.5 cell regions not touching "
-                  "the first cell column; regions.csv lists them (time, area, x, y)"),
+                  "the first cell layer; regions.csv lists them (time, area (3D: volume), centroid)" +
+                  (f"; box cut to x < {jet.box_length:g} m along the jet (what it reaches by t_end)"
+                   if box_length is not None else "")),
     }
     if out:
         names = ("penetration", "n_droplets", "droplet_area")
         write_reference(out, pr[:, :2], vol, contours, prov,
                         series={n: series[:, [0, i + 1]] for i, n in enumerate(names)})
-        np.savetxt(os.path.join(out, "regions.csv"), np.array(region_rows, float).reshape(-1, 4),
-                   delimiter=",", header="time,area,x,y", comments="", fmt="%.9g")
+        np.savetxt(os.path.join(out, "regions.csv"), np.array(region_rows, float).reshape(-1, 2 + d),
+                   delimiter=",", header="time,area," + ",".join("xyz"[:d]), comments="", fmt="%.9g")
     if not keep:
         shutil.rmtree(case, ignore_errors=True)
     return prov
 
 
-def _snapshots(run_dir):
-    """{time: (points (M, 2), fields)} of an mpsjax run directory's particle snapshots."""
+def _snapshots(run_dir, dim=2):
+    """{time: (points (M, dim), fields)} of an mpsjax run directory's particle snapshots."""
     from mpsjax import io as mio
     out = {}
     for t, f in mio.read_pvd(os.path.join(run_dir, "particles.pvd")):
         pts, fields = mio.read_particles(os.path.join(run_dir, f))
-        out[t] = (pts[:, :2], fields)
+        out[t] = (pts[:, :dim], fields)
     return out
 
 
@@ -363,14 +394,14 @@ def _probes(run_dir):
 
 
 def compare(ref, run_dir, png=None):
-    """Side by side: an mpsjax jet2d run (``mpsjax run configs/jet2d.yaml --out run_dir``) and a
-    jet reference (name or folder).  At every time with both a particle snapshot and a VOF
+    """Side by side: an mpsjax jet2d / jet3d run (``mpsjax run configs/jet2d.yaml --out run_dir``)
+    and a jet reference of the same scene (name or folder).  At every time with both a particle snapshot and a VOF
     contour: penetration MPS (probe, max x + l0/2) and VOF (max x of the 0.5 crossings) against
     u t; free-surface particles (fluid, B = 0, downstream of the exit x > 0) to the VOF contour
     (``metrics.surface_distance`` with segments of 1.5 cells, mean/max in l0); liquid area
-    downstream of the exit (MPS: fluid particles with x > 0 times l0^2; VOF: volume.csv);
-    detached droplets (MPS probe n_droplets, VOF series); largest half-width |y| of the liquid
-    (the tip rim; MPS: particle centres + l0/2).  Returns the rows (dicts); with
+    downstream of the exit (MPS: fluid particles with x > 0 times l0^d; VOF: volume.csv; a
+    volume in 3D); detached droplets (MPS probe n_droplets, VOF series); largest half-width of
+    the liquid, max |y| (3D: max(|y|, |z|)), the tip rim (MPS: particle centres + l0/2).  Returns the rows (dicts); with
     ``png``, a Fig. 14-style figure (MPS particles over the VOF contour at each time, and
     penetration / (u t) over time)."""
     sys.path.insert(0, ROOT)
@@ -378,7 +409,8 @@ def compare(ref, run_dir, png=None):
     r = references.load_path(ref) if os.path.isdir(str(ref)) else references.load(ref)
     jet = Jet(**r.provenance["setup"])
     h = r.provenance["cell_size_m"]
-    snaps = _snapshots(run_dir)
+    d = jet.dim
+    snaps = _snapshots(run_dir, d)
     probes = _probes(run_dir)
     rows = []
     for t, (pts, f) in sorted(snaps.items()):
@@ -392,15 +424,15 @@ def compare(ref, run_dir, png=None):
         k = int(np.argmin(np.abs(probes["time"] - t)))
         pen_vof = np.interp(t, *r.series["penetration"].T)
         rows.append({
-            "t": t, "ut": jet.velocity * t, "pen_mps": float(probes["penetration"][k]),
+            "t": t, "dim": d, "ut": jet.velocity * t, "pen_mps": float(probes["penetration"][k]),
             "pen_vof": float(pen_vof), "surf_mean_l0": mean, "surf_max_l0": mx,
             "n_surface": int(surf.sum()),
-            "area_mps": float((fluid & (pts[:, 0] > 0)).sum() * jet.l0 ** 2),
+            "area_mps": float((fluid & (pts[:, 0] > 0)).sum() * jet.l0 ** d),
             "area_vof": float(np.interp(t, *r.volume.T)),
             "drops_mps": int(probes["n_droplets"][k]),
             "drops_vof": int(np.interp(t, *r.series["n_droplets"].T)),
-            "half_width_mps": float(np.abs(pts[fluid & (pts[:, 0] > 0), 1]).max() + 0.5 * jet.l0),
-            "half_width_vof": float(np.abs(c[:, 1]).max()),
+            "half_width_mps": float(np.abs(pts[fluid & (pts[:, 0] > 0), 1:]).max() + 0.5 * jet.l0),
+            "half_width_vof": float(np.abs(c[:, 1:]).max()),
         })
     if not rows:
         raise ValueError(f"no common times between {run_dir} snapshots and the contours of {r.name}")
@@ -426,6 +458,10 @@ def _figure(png, r, jet, snaps, probes, rows):
         pts, f = snaps[row["t"]]
         kind, B = f["kind"], f["B"]
         c = r.contour(row["t"])
+        if jet.dim == 3:        # the centre plane: particles and VOF points with |z| < l0
+            sl = np.abs(pts[:, 2]) < jet.l0
+            pts, kind, B = pts[sl], kind[sl], B[sl]
+            c = c[np.abs(c[:, 2]) < jet.l0]
         for sel, col, lab in ((kind > 0, "0.6", "MPS wall / dummy"),
                               ((kind == 0) & (B != 0), "tab:blue", "MPS inner"),
                               ((kind == 0) & (B == 0), "tab:red", "MPS free surface")):
@@ -455,7 +491,8 @@ def _figure(png, r, jet, snaps, probes, rows):
     ax.tick_params(labelsize=7)
     for ax in axes[n + 1:]:
         ax.set_visible(False)
-    fig.suptitle(f"jet2d: MPS particles over the VOF alpha = 0.5 contour ({r.name})", fontsize=9)
+    fig.suptitle(f"{r.provenance['case']}: MPS particles over the VOF alpha = 0.5 contour ({r.name})" +
+                 (", centre slab |z| < l0" if jet.dim == 3 else ""), fontsize=9)
     fig.tight_layout()
     os.makedirs(os.path.dirname(os.path.abspath(png)), exist_ok=True)
     fig.savefig(png, dpi=130)
@@ -465,23 +502,23 @@ def _figure(png, r, jet, snaps, probes, rows):
 def table(rows):
     """Markdown table of ``compare`` rows."""
     out = [("| t [µs] | u t [mm] | penetration MPS [mm] | penetration VOF [mm] | surface distance mean / max [l0] "
-            "| liquid area x > 0 MPS / VOF [mm²] | max half-width MPS / VOF [mm] | droplets MPS / VOF |"),
+            "| liquid area (3D: volume) x > 0 MPS / VOF [mm²; mm³] | max half-width MPS / VOF [mm] | droplets MPS / VOF |"),
            "|---|---|---|---|---|---|---|---|"]
     for w in rows:
         out.append(f"| {w['t'] * 1e6:.0f} | {w['ut'] * 1e3:.3f} | {w['pen_mps'] * 1e3:.3f} | {w['pen_vof'] * 1e3:.3f} "
-                   f"| {w['surf_mean_l0']:.2f} / {w['surf_max_l0']:.2f} | {w['area_mps'] * 1e6:.4f} / "
-                   f"{w['area_vof'] * 1e6:.4f} | {w['half_width_mps'] * 1e3:.3f} / {w['half_width_vof'] * 1e3:.3f} "
+                   f"| {w['surf_mean_l0']:.2f} / {w['surf_max_l0']:.2f} | {w['area_mps'] * 1e3 ** w['dim']:.4f} / "
+                   f"{w['area_vof'] * 1e3 ** w['dim']:.4f} | {w['half_width_mps'] * 1e3:.3f} / {w['half_width_vof'] * 1e3:.3f} "
                    f"| {w['drops_mps']} / {w['drops_vof']} |")
     return "\n".join(out)
 
 
-def spread(names=None):
+def spread(names=None, case="jet2d"):
     """The jet references against the finest one (their own uncertainty): at every common contour
     time, penetration of each and the distance of its alpha = 0.5 points to the finest one's
     contour (segments of 1.5 fine cells; mean / max in um).  Markdown table."""
     sys.path.insert(0, ROOT)
     from mpsjax import metrics, references
-    names = names or [n for n in references.names() if references.load(n).provenance["case"] == "jet2d"]
+    names = names or [n for n in references.names() if references.load(n).provenance["case"] == case]
     refs = sorted((references.load(n) for n in names), key=lambda r: r.provenance["cell_size_m"])
     fine = refs[0]
     hf = fine.provenance["cell_size_m"]
@@ -509,21 +546,25 @@ def main(argv=None):
     r.add_argument("--cell", type=float, required=True, help="uniform cell size h [m]")
     r.add_argument("--t-end", type=float, default=None, help="default: time.t_end of the config")
     r.add_argument("--write-every", type=float, default=1e-6, help="field writes (series) [s]")
-    r.add_argument("--config", default=CONFIG)
+    r.add_argument("--config", default=CONFIG, help="a jet2d or jet3d config (default configs/jet2d.yaml)")
+    r.add_argument("--box-length", type=float, default=None, help="cut the box along x [m]")
+    r.add_argument("--contour-every", type=float, default=None, help="default: output.interval")
     r.add_argument("--out", default=None)
     r.add_argument("--work", default=None)
     r.add_argument("--keep", action="store_true")
     c = sub.add_parser("compare", help="an mpsjax jet2d run against a jet reference")
     c.add_argument("reference", help="reference name (mpsjax/data) or folder")
-    c.add_argument("run_dir", help="output folder of `mpsjax run configs/jet2d.yaml --out ...`")
+    c.add_argument("run_dir", help="output folder of `mpsjax run configs/jet{2,3}d.yaml --out ...`")
     c.add_argument("--png", default=None)
     sp = sub.add_parser("spread", help="the shipped jet references against the finest one")
-    sp.add_argument("names", nargs="*", help="reference names (default: all jet2d ones)")
+    sp.add_argument("names", nargs="*", help="reference names (default: all of --case)")
+    sp.add_argument("--case", default="jet2d", choices=SCENES)
     a = ap.parse_args(argv)
     if a.cmd == "spread":
-        print(spread(a.names))
+        print(spread(a.names, a.case))
     elif a.cmd == "run":
-        prov = run(a.cell, a.out, a.t_end, a.write_every, config=a.config, work=a.work, keep=a.keep)
+        prov = run(a.cell, a.out, a.t_end, a.write_every, a.contour_every, config=a.config, work=a.work,
+                   keep=a.keep, box_length=a.box_length)
         print(json.dumps({k: prov[k] for k in ("cell_size_m", "mesh", "wall_time_s", "steps")}))
     else:
         print(table(compare(a.reference, a.run_dir, a.png)))
