@@ -300,8 +300,9 @@ def jet_probes(nozzle, gcfg, l0, re, rho_l):
     """The jet probes, each f(CoupledState, n0, idx) -> scalar:
     penetration: furthest liquid from the exit along the jet, max (x - x_exit) + l0/2 (0 at
     t = 0); n_droplets: connected liquid clusters (links closer than r_e) not attached to the
-    nozzle (no particle inside the channel); gas_speed_max: largest gas speed at the cell
-    centres (face values averaged to the centres); momentum_liquid, momentum_gas: along the jet
+    nozzle (no particle inside the channel); gas_speed_max: largest gas speed at the centres
+    of the gas cells (liquid volume fraction < 0.5, outside the nozzle opening upstream of the
+    exit; face values averaged to the centres); momentum_liquid, momentum_gas: along the jet
     axis (``total_momentum``)."""
     ax, far = nozzle.axis, 10.0 * re
     vp = l0 ** nozzle.dim
@@ -320,8 +321,21 @@ def jet_probes(nozzle, gcfg, l0, re, rho_l):
         attached = jnp.zeros(n + 1, bool).at[lab].max(inside)[:n]
         return jnp.sum(root & ~attached).astype(st.position.dtype)
 
+    centres = gas_mod.cell_coordinates(gcfg)
+    in_nozzle = centres[ax] < nozzle.exit    # upstream of the exit plane: nozzle body and
+    for a in nozzle.lateral_axes:            # channel, where the grid gas is fictitious
+        in_nozzle = in_nozzle & (jnp.abs(centres[a]) < 0.5 * nozzle.width)
+
     def gas_speed_max(cs, n0, idx):
-        return jnp.sqrt(jnp.max(jnp.sum(gas_mod.cell_velocity(gcfg, cs.gas) ** 2, axis=-1)))
+        # over the gas outside the liquid: not where the liquid covers a cell (volume fraction
+        # >= 0.5) and not inside the nozzle opening upstream of the exit
+        st = cs.liquid
+        f = st.active & (st.kind == FLUID)
+        frac = transfer.scatter_cells(gcfg, st.position, jnp.full(f.shape, vp / gcfg.cell_volume,
+                                                                  st.position.dtype), f)
+        speed2 = jnp.sum(gas_mod.cell_velocity(gcfg, cs.gas) ** 2, axis=-1)
+        gas = (frac < 0.5) & ~in_nozzle
+        return jnp.sqrt(jnp.max(jnp.where(gas, speed2, 0.0)))
 
     def momentum_liquid(cs, n0, idx):
         st = cs.liquid
