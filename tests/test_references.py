@@ -18,7 +18,7 @@ INITIAL = {
     "hydrostatic2d": ((0.0, 0.0), (0.2, 0.2), ("x-", "x+", "y-")),
     "dambreak2d": ((0.0, 0.0), (0.2, 0.4), ("x-", "y-")),
 }
-INFLOW = {"jet2d"}      # cases fed by an inlet patch
+INFLOW = {"jet2d", "jet3d"}      # cases fed by an inlet patch
 
 
 def by_case(case):
