@@ -138,8 +138,12 @@ def test_shipped_jet_reference(name):
         assert c.shape[1] == d and np.all((c >= box[:, 0]) & (c <= box[:, 1]))
         pen = np.interp(tc, *s.T)
         assert c[:, 0].max() == pytest.approx(pen, rel=1e-5)      # contours.csv keeps 6 digits
-        side = c[(c[:, 0] > h) & (c[:, 0] < 0.5 * pen)]           # 3D: square, max(|y|, |z|)
-        assert len(side) >= 2 and np.all(np.abs(np.abs(side[:, 1:]).max(1) - w / 2) < 0.1 * h)
+        side = np.abs(c[(c[:, 0] > h) & (c[:, 0] < 0.5 * pen), 1:])
+        lat = side.max(1)                                     # 3D: square section, max(|y|, |z|)
+        face = side.min(1) < w / 2 - h if d == 3 else np.ones(len(side), bool)
+        assert face.sum() >= 2 and np.all(np.abs(lat[face] - w / 2) < 0.1 * h)
+        # 3D: capillarity rounds the edges of the square inwards, by less than a cell by 50 us
+        assert np.all((lat[~face] > w / 2 - h) & (lat[~face] < w / 2 + 0.1 * h))
     # droplet series consistent with the listed regions
     nd = r.series["n_droplets"]
     for tk, n in nd:
