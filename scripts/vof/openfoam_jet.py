@@ -1,6 +1,6 @@
 #!/usr/bin/env python
-"""OpenFOAM interFoam (algebraic VOF, MULES) reference for the 2D liquid sheet jet ``jet2d``, and
-its comparison with an mpsjax run (the paper's Fig. 14 in a plane).
+"""OpenFOAM interFoam (algebraic VOF, MULES) reference for the liquid jets ``jet2d`` (a 2D sheet)
+and ``jet3d`` (a square jet), and their comparison with an mpsjax run (the paper's Fig. 14).
 
 Case (scene coordinates of ``coupling.build_jet``: nozzle exit plane x = 0, jet along +x, centred
 on y = 0; all sizes, speeds and fluid properties read from ``configs/jet2d.yaml``): the gas box
@@ -11,16 +11,20 @@ opening are solid); x = box_length is an open outlet (totalPressure p0 = 0,
 pressureInletOutletVelocity, inletOutlet alpha); y = +-box_height / 2 are walls or open outlets
 as jet2d's ``geometry.gas_boundaries`` across the jet (``wall`` / ``outflow``; the older default,
 a periodic jet axis with walls across, gives walls).  One cell in z (front/back empty), uniform
-square cells h.  The box starts with still air.
+square cells h.  The box starts with still air.  jet3d (``--config configs/jet3d.yaml``): the
+same in 3D, 3 x 3 blocks in y and z, the square |y|, |z| < width / 2 the inlet, the four sides
+y, z = +-box_height / 2 walls or outlets; ``--box-length`` cuts the box along x (cubic cells h).
 
     python scripts/vof/openfoam_jet.py run --cell 1.25e-5 --out mpsjax/data/jet2d_openfoam_h12
     python scripts/vof/openfoam_jet.py compare jet2d_openfoam_h12 /tmp/jet2d --png docs/figures/jet2d_vs_vof.png
     python scripts/vof/openfoam_jet.py spread
+    python scripts/vof/openfoam_jet.py run --config configs/jet3d.yaml --cell 5e-5 --box-length 1.5e-3 \
+        --write-every 1e-5 --contour-every 1e-5 --out mpsjax/data/jet3d_openfoam_h50
 
 Reference extras beyond the common layout (scripts/vof/extract.py): ``series.csv`` holds
 ``penetration`` (furthest alpha = 0.5 crossing from the exit plane along x), ``n_droplets``
 (connected alpha > 0.5 regions not attached to the inlet) and ``droplet_area`` (their total
-liquid area) at every field write; ``regions.csv`` lists every detached region (time, area,
+liquid area; 3D: volume) at every field write; ``regions.csv`` lists every detached region (time, area,
 centroid); ``pressure_centre.csv`` is p at ``provenance.probe`` on the jet axis.
 """
 from __future__ import annotations
