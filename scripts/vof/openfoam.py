@@ -57,6 +57,33 @@ def grading(h):
     return n, nc, f"(({L} {n} {1 / r:.8g}) ({2 * FINE} {nc} 1) ({L} {n} {r:.8g}))"
 
 
+def write_numerics(case):
+    """system/fvSchemes and fvSolution of an interFoam case: the damBreak tutorial's schemes
+    (vanLeer + MULES, PIMPLE with 3 correctors) with tighter tolerances (1e-8)."""
+    _foam(f"{case}/system/fvSchemes", "dictionary", "fvSchemes", """
+ddtSchemes { default Euler; }
+gradSchemes { default Gauss linear; }
+divSchemes { div(rhoPhi,U) Gauss linearUpwind grad(U); div(phi,alpha) Gauss vanLeer;
+             div(phirb,alpha) Gauss linear; div(((rho*nuEff)*dev2(T(grad(U))))) Gauss linear; }
+laplacianSchemes { default Gauss linear corrected; }
+interpolationSchemes { default linear; }
+snGradSchemes { default corrected; }
+""")
+    _foam(f"{case}/system/fvSolution", "dictionary", "fvSolution", """
+solvers
+{
+    "alpha.water.*" { nAlphaCorr 2; nAlphaSubCycles 1; cAlpha 1; MULESCorr yes; nLimiterIter 5;
+                      solver smoothSolver; smoother symGaussSeidel; tolerance 1e-8; relTol 0; }
+    "pcorr.*" { solver PCG; preconditioner DIC; tolerance 1e-8; relTol 0; }
+    p_rgh { solver PCG; preconditioner DIC; tolerance 1e-8; relTol 0.01; }
+    p_rghFinal { $p_rgh; relTol 0; }
+    U { solver smoothSolver; smoother symGaussSeidel; tolerance 1e-8; relTol 0; }
+}
+PIMPLE { momentumPredictor no; nOuterCorrectors 1; nCorrectors 3; nNonOrthogonalCorrectors 0; }
+relaxationFactors { equations { ".*" 1; } }
+""")
+
+
 def write_case(case, h, t_end, contour_every):
     n, nc, g = grading(h)
     N = 2 * n + nc
@@ -87,28 +114,7 @@ functions
               fields (alpha.water); }}
 }}
 """)
-    _foam(f"{case}/system/fvSchemes", "dictionary", "fvSchemes", """
-ddtSchemes { default Euler; }
-gradSchemes { default Gauss linear; }
-divSchemes { div(rhoPhi,U) Gauss linearUpwind grad(U); div(phi,alpha) Gauss vanLeer;
-             div(phirb,alpha) Gauss linear; div(((rho*nuEff)*dev2(T(grad(U))))) Gauss linear; }
-laplacianSchemes { default Gauss linear corrected; }
-interpolationSchemes { default linear; }
-snGradSchemes { default corrected; }
-""")
-    _foam(f"{case}/system/fvSolution", "dictionary", "fvSolution", """
-solvers
-{
-    "alpha.water.*" { nAlphaCorr 2; nAlphaSubCycles 1; cAlpha 1; MULESCorr yes; nLimiterIter 5;
-                      solver smoothSolver; smoother symGaussSeidel; tolerance 1e-8; relTol 0; }
-    "pcorr.*" { solver PCG; preconditioner DIC; tolerance 1e-8; relTol 0; }
-    p_rgh { solver PCG; preconditioner DIC; tolerance 1e-8; relTol 0.01; }
-    p_rghFinal { $p_rgh; relTol 0; }
-    U { solver smoothSolver; smoother symGaussSeidel; tolerance 1e-8; relTol 0; }
-}
-PIMPLE { momentumPredictor no; nOuterCorrectors 1; nCorrectors 3; nNonOrthogonalCorrectors 0; }
-relaxationFactors { equations { ".*" 1; } }
-""")
+    write_numerics(case)
     _foam(f"{case}/constant/transportProperties", "dictionary", "transportProperties", f"""
 phases (water air);
 water {{ transportModel Newtonian; nu {WATER['viscosity'] / WATER['density']:.6g}; rho {WATER['density']}; }}

@@ -47,7 +47,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(os.path.dirname(HERE))
 sys.path.insert(0, HERE)
 from extract import iso_points, lattice_field, write_reference
-from openfoam import _foam, _read_list, version
+from openfoam import _foam, _read_list, version, write_numerics
 
 CONFIG = os.path.join(ROOT, "configs", "jet2d.yaml")
 SCENES = ("jet2d", "jet3d")
@@ -184,29 +184,7 @@ functions
               fields (alpha.water); }}
 }}
 """)
-    # damBreak-tutorial schemes (as scripts/vof/openfoam.py); interface compression cAlpha 1
-    _foam(f"{case}/system/fvSchemes", "dictionary", "fvSchemes", """
-ddtSchemes { default Euler; }
-gradSchemes { default Gauss linear; }
-divSchemes { div(rhoPhi,U) Gauss linearUpwind grad(U); div(phi,alpha) Gauss vanLeer;
-             div(phirb,alpha) Gauss linear; div(((rho*nuEff)*dev2(T(grad(U))))) Gauss linear; }
-laplacianSchemes { default Gauss linear corrected; }
-interpolationSchemes { default linear; }
-snGradSchemes { default corrected; }
-""")
-    _foam(f"{case}/system/fvSolution", "dictionary", "fvSolution", """
-solvers
-{
-    "alpha.water.*" { nAlphaCorr 2; nAlphaSubCycles 1; cAlpha 1; MULESCorr yes; nLimiterIter 5;
-                      solver smoothSolver; smoother symGaussSeidel; tolerance 1e-8; relTol 0; }
-    "pcorr.*" { solver PCG; preconditioner DIC; tolerance 1e-8; relTol 0; }
-    p_rgh { solver PCG; preconditioner DIC; tolerance 1e-8; relTol 0.01; }
-    p_rghFinal { $p_rgh; relTol 0; }
-    U { solver smoothSolver; smoother symGaussSeidel; tolerance 1e-8; relTol 0; }
-}
-PIMPLE { momentumPredictor no; nOuterCorrectors 1; nCorrectors 3; nNonOrthogonalCorrectors 0; }
-relaxationFactors { equations { ".*" 1; } }
-""")
+    write_numerics(case)   # damBreak-tutorial schemes, interface compression cAlpha 1
     _foam(f"{case}/constant/transportProperties", "dictionary", "transportProperties", f"""
 phases (water air);
 water {{ transportModel Newtonian; nu {jet.nu_l:.6g}; rho {jet.rho_l:.6g}; }}
