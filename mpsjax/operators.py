@@ -59,7 +59,7 @@ def compact(position, idx, active, radius, capacity, far):
     (pairs, overflow): overflow is True if some particle has more than ``capacity`` such
     neighbours (the step must then be discarded)."""
     p = pairs(position, idx, active, far)
-    n, k = p.j.shape
+    n = p.j.shape[0]
     keep = p.valid & (p.r < radius)
     rank = jnp.cumsum(keep, axis=1, dtype=jnp.int32) - 1
     counts = jnp.sum(keep, axis=1)  # not rank[:, -1]: that makes XLA fuse the scan twice
