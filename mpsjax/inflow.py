@@ -216,8 +216,7 @@ def make_rollout(step, n_steps: int, inflow=None, liquid=lambda c: c,
     def body(params, dt, carry):
         c, nb, ist = carry
         st = liquid(c)
-        umax = jnp.sqrt(jnp.max(jnp.where(st.active, jnp.sum(st.velocity ** 2, axis=-1), 0.0)))
-        nb = neighbors.update(nb, st.position, st.active, margin=1.25 * dt * umax)
+        nb = neighbors.update(nb, st.position, st.active, velocity=st.velocity, dt=dt)
         c_new, info = step(params, c, nb.idx, dt, nb.tight_capacity)
         if inflow is None:
             return (c_new, nb, ist), info

@@ -85,10 +85,9 @@ def make_chunk(model: Model, limits: Limits, probes: Dict[str, Callable], length
         s = c.state
         dt, dt_courant, umax = time_step(model, params, s, t_target)
         act = s.active
-        # the list is used at r^n and at r* = r^n + dt u*: keep room for dt |u*| (u* may exceed
-        # u^n by the explicit forces: 25% spare), and check r* afterwards
-        margin = 1.25 * dt * umax
-        nbrs = neighbors.update(c.nbrs, s.position, act, margin=margin)
+        # the list is used at r^n and at r* = r^n + dt u*: keep room for the move (see
+        # neighbors._used_skin), and check r* afterwards
+        nbrs = neighbors.update(c.nbrs, s.position, act, velocity=s.velocity, dt=dt)
         new, info = step(params, s, nbrs.idx, dt, nbrs.tight_capacity)
         valid = neighbors.still_valid(nbrs, info.position_star, act)
         fluid = new.active & (new.kind == FLUID)
@@ -103,7 +102,7 @@ def make_chunk(model: Model, limits: Limits, probes: Dict[str, Callable], length
                         (~info.solve.converged, CG_FAIL), (~finite, NONFINITE)):
             code = jnp.where(cond, k, code)
         code = jnp.where((code == RUNNING) & (new.time >= t_target - eps_t), DONE, code)
-        code = jnp.where(~valid, REDO_SKIN, code)
+        code = jnp.where(~valid & finite, REDO_SKIN, code)  # non-finite: diverged, not redone
         code = jnp.where(nbrs.overflow | info.overflow, REDO_OVERFLOW, code)
         it = info.solve.iterations
         nc = Carry(new, nbrs, code, c.steps + 1, c.cg_sum + it, jnp.maximum(c.cg_max, it),

@@ -149,21 +149,87 @@ def _rebuild(nbrs: NeighborList, position, active) -> NeighborList:
         max_bucket=jnp.maximum(nbrs.max_bucket, mb))
 
 
+def _rigid_fit(reference, position, w):
+    """Least-squares rigid motion x ~ R x0 + c of the weighted particles (Kabsch 1976):
+    H = sum w (x0 - c0)(x - c)^T = U S V^T, R = V diag(1, .., det(V U^T)) U^T, c = c_x - R c0."""
+    ws = jnp.maximum(jnp.sum(w), 1.0)
+    c0 = jnp.sum(w[:, None] * reference, 0) / ws
+    c1 = jnp.sum(w[:, None] * position, 0) / ws
+    h = (w[:, None] * (reference - c0)).T @ (position - c1)
+    u, _, vt = jnp.linalg.svd(h)
+    flip = jnp.sign(jnp.linalg.det(vt.T @ u.T))
+    dsign = jnp.ones(h.shape[0], h.dtype).at[-1].set(jnp.where(flip == 0, 1.0, flip))
+    rot = vt.T @ (dsign[:, None] * u.T)
+    return rot, c1 - rot @ c0
+
+
+def _rigid_velocity(position, velocity, w):
+    """Least-squares rigid velocity field u ~ v_c + Omega x (x - x_c) of the weighted particles
+    (linear and angular momentum of unit masses: v_c = mean u, I Omega = L); returns (u_rigid,
+    |Omega|)."""
+    ws = jnp.maximum(jnp.sum(w), 1.0)
+    xc = jnp.sum(w[:, None] * position, 0) / ws
+    vc = jnp.sum(w[:, None] * velocity, 0) / ws
+    r = position - xc
+    if position.shape[1] == 2:
+        cross = r[:, 0] * velocity[:, 1] - r[:, 1] * velocity[:, 0]
+        om = jnp.sum(w * cross) / jnp.maximum(jnp.sum(w * jnp.sum(r * r, -1)), jnp.finfo(r.dtype).tiny)
+        rot = om * jnp.stack([-r[:, 1], r[:, 0]], -1)
+        return vc + rot, jnp.abs(om)
+    r2 = jnp.sum(w * jnp.sum(r * r, -1))
+    inertia = r2 * jnp.eye(3, dtype=r.dtype) - (w[:, None] * r).T @ r
+    ang = jnp.sum(w[:, None] * jnp.cross(r, velocity), 0)
+    om = jnp.linalg.solve(inertia + 1e-12 * jnp.maximum(r2, 1.0) * jnp.eye(3, dtype=r.dtype), ang)
+    return vc + jnp.cross(om, r), jnp.linalg.norm(om)
+
+
+def _used_skin(nbrs: NeighborList, position, active, velocity=None, dt=0.0):
+    """How much of skin/2 the list has used: the largest displacement since the last rebuild
+    plus, with ``velocity``, room for the next move (1.25 dt |u|: the list is also used at
+    r* = r^n + dt u*, and u* may exceed u^n by the explicit forces).
+
+    Measured in the fixed frame and in the best-fit rigid frame, whichever is smaller:
+    distances are invariant under a rigid motion T, so if |x_i - T x0_i| <= skin/2 for all i, a
+    pair absent from the list (|x0_i - x0_j| >= r_search + skin) is still >= r_search apart.
+    A swirl's rotation or a jet's translation then costs no rebuilds; in the rigid frame the
+    next move is measured against the fitted rigid velocity, plus the (|Omega| dt)^2/2 r_max
+    by which a rotation leaves its linearisation."""
+    position = jax.lax.stop_gradient(position)
+    reference = jax.lax.stop_gradient(nbrs.reference)
+    w = active.astype(position.dtype)
+    fixed = jnp.max(jnp.where(active, jnp.linalg.norm(position - reference, axis=-1), 0.0))
+    rot, c = _rigid_fit(reference, position, w)
+    moved = reference @ rot.T + c
+    rigid = jnp.max(jnp.where(active, jnp.linalg.norm(position - moved, axis=-1), 0.0))
+    if velocity is not None:
+        velocity = jax.lax.stop_gradient(velocity)
+        speed = jnp.sqrt(jnp.max(jnp.where(active, jnp.sum(velocity**2, -1), 0.0)))
+        u_rig, om = _rigid_velocity(position, velocity, w)
+        rel = jnp.sqrt(jnp.max(jnp.where(active, jnp.sum((velocity - u_rig) ** 2, -1), 0.0)))
+        xc = jnp.sum(w[:, None] * position, 0) / jnp.maximum(jnp.sum(w), 1.0)
+        rmax = jnp.max(jnp.where(active, jnp.linalg.norm(position - xc, axis=-1), 0.0))
+        fixed = fixed + 1.25 * dt * speed
+        rigid = rigid * (1.0 + om * dt) + 1.25 * dt * rel + 0.5 * (om * dt) ** 2 * rmax
+    return jnp.minimum(fixed, rigid)
+
+
 def max_displacement(nbrs: NeighborList, position, active):
-    disp = jnp.sqrt(jnp.sum((position - nbrs.reference) ** 2, axis=-1))
-    return jnp.max(jnp.where(active, disp, 0.0))
+    """Largest displacement from the reference positions, in the fixed or best rigid frame."""
+    return _used_skin(nbrs, position, active)
 
 
-def update(nbrs: NeighborList, position, active, margin=0.0, force=False) -> NeighborList:
-    """Rebuild if any particle has moved more than ``skin/2 - margin`` since the last rebuild
-    (``margin``: how far particles may still move before the list is used again)."""
-    need = (max_displacement(nbrs, position, active) + margin > 0.5 * nbrs.skin) | force
+def update(nbrs: NeighborList, position, active, margin=0.0, force=False, velocity=None,
+           dt=0.0) -> NeighborList:
+    """Rebuild if the used skin (``_used_skin``: displacement since the last rebuild and, with
+    ``velocity`` and ``dt``, room for the next move) plus ``margin`` exceeds ``skin/2``."""
+    need = (_used_skin(nbrs, position, active, velocity, dt) + margin > 0.5 * nbrs.skin) | force
     return jax.lax.cond(need, lambda: _rebuild(nbrs, position, active), lambda: nbrs)
 
 
 def still_valid(nbrs: NeighborList, position, active):
-    """True while every particle is within skin/2 of its reference position (and no overflow)."""
-    return (max_displacement(nbrs, position, active) <= 0.5 * nbrs.skin) & ~nbrs.overflow
+    """True while every particle is within skin/2 of its reference position, in the fixed or
+    the best rigid frame (and no overflow)."""
+    return (_used_skin(nbrs, position, active) <= 0.5 * nbrs.skin) & ~nbrs.overflow
 
 
 def allocate(position, active, r_search, skin, capacity_factor=1.5, backend="hash",

@@ -80,8 +80,7 @@ def make_rollout(model: Model, probes: Dict[str, Callable], chunk: int, diagnost
         act = s.active
         x_const = jax.lax.stop_gradient(s.position)
         # room for r* = r^n + dt u* (as integrate.make_chunk); the list's indices are constants
-        margin = 1.25 * dt * jax.lax.stop_gradient(_fluid_speed(s))
-        nbrs = neighbors.update(c.nbrs, x_const, act, margin=margin)
+        nbrs = neighbors.update(c.nbrs, x_const, act, velocity=s.velocity, dt=dt)
         # named: the remat policy keeps the indices, so the backward pass does not rebuild lists
         nbrs = dataclasses.replace(nbrs, idx=checkpoint_name(nbrs.idx, "neighbour_idx"))
         new, info = step(params, s, nbrs.idx, dt, nbrs.tight_capacity)

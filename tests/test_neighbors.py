@@ -58,11 +58,47 @@ def test_skin_rebuild_only_when_needed():
     x = lattice(8, 2, 0.1)
     act = jnp.ones(len(x), bool)
     nb = neighbors.allocate(x, act, 0.21, 0.1)
-    small = jnp.asarray(x) + 0.01
+    small = jnp.asarray(x) + 0.01 * jnp.asarray(np.sin(np.arange(x.size)).reshape(x.shape))
     assert int(neighbors.update(nb, small, act).rebuilds) == int(nb.rebuilds)
-    big = jnp.asarray(x) + 0.06
+    # a non-rigid move beyond skin/2 (one particle pushed 0.06 into its neighbours)
+    big = jnp.asarray(x).at[27].add(jnp.asarray([0.06, 0.0]))
     assert int(neighbors.update(nb, big, act).rebuilds) == int(nb.rebuilds) + 1
     assert not bool(neighbors.still_valid(nb, big, act))
+    # room for the next move: a velocity that would carry particle 27 past skin/2 in dt
+    u = jnp.zeros_like(small).at[27].set(jnp.asarray([1.0, 0.0]))
+    assert int(neighbors.update(nb, small, act, velocity=u, dt=0.05).rebuilds) == int(nb.rebuilds) + 1
+    assert int(neighbors.update(nb, small, act, velocity=u, dt=0.01).rebuilds) == int(nb.rebuilds)
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_rigid_motion_keeps_the_list_valid(rng, d):
+    """Distances are invariant under a rigid motion: a list that is still within skin/2 in the
+    best-fit rigid frame holds every pair within r_search (checked by brute force), however far
+    the particles have turned and travelled; a non-rigid part beyond skin/2 still rebuilds."""
+    n_side = 8 if d == 2 else 5
+    x = lattice(n_side, d, 0.1) + rng.normal(scale=0.01, size=(n_side**d, d))
+    act = jnp.ones(len(x), bool)
+    r_search, skin = 0.21, 0.1
+    nb = neighbors.allocate(x, act, r_search, skin)
+    th = 0.7
+    rot = np.eye(d)
+    rot[:2, :2] = [[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]]
+    wobble = rng.normal(size=x.shape)
+    wobble *= 0.045 / np.max(np.linalg.norm(wobble, axis=1))   # non-rigid part < skin/2
+    y = x @ rot.T + 3.0 + wobble                                 # turned 40 degrees, moved 3 m
+    nb2 = neighbors.update(nb, jnp.asarray(y), act)
+    assert int(nb2.rebuilds) == int(nb.rebuilds) and bool(neighbors.still_valid(nb, y, act))
+    m = _brute(y, np.ones(len(y), bool), r_search)
+    idx = np.asarray(nb2.idx)
+    for i in range(len(y)):
+        assert set(np.nonzero(m[i])[0]) <= set(idx[i][idx[i] < len(y)]), i
+    # the rigid velocity is not counted as the next move either
+    u = jnp.asarray((y - y.mean(0)) @ np.array([[0, -1] + [0] * (d - 2), [1, 0] + [0] * (d - 2)]
+                                                + [[0] * d] * (d - 2)).T * 10.0)
+    assert int(neighbors.update(nb, jnp.asarray(y), act, velocity=u, dt=1e-3).rebuilds) == int(nb.rebuilds)
+    z = y + 2.2 * wobble                                         # non-rigid part ~0.1 > skin/2
+    assert not bool(neighbors.still_valid(nb, z, act))
+    assert int(neighbors.update(nb, jnp.asarray(z), act).rebuilds) == int(nb.rebuilds) + 1
 
 
 def test_jax_md_backend_matches_brute_force_and_flags_leaving_the_box(rng):
