@@ -24,7 +24,9 @@ geometry:
   channel_length: 2.0e-4
   box_length: 3.0e-3
   box_height: 2.0e-3
-  gas_cells_per_mm: 16
-  gas_density: 1.2
-  gas_viscosity: 1.5e-5
-  gas_boundaries: [outflow, outflow, outflow]   # open pressure outflow on every side (no sponge)
+gas:                         # the Euler-grid air (docs/two_phase.md)
+  density: 1.2
+  viscosity: 1.5e-5
+  cells_per_mm: 16
+  boundaries: [outflow, outflow, outflow]   # open pressure outflow on every side (no sponge)
+  reference_pressure: 5.0e4     # the paper's 50 kPa (an offset of the written pressure only)

@@ -171,7 +171,7 @@ def write_gas(out_dir, gcfg, gstate):
     lo = [a for a, _ in gcfg.domain]
     h = [(hi - a) / n for (a, hi), n in zip(gcfg.domain, gcfg.shape)]
     u = np.asarray(cell_velocity(gcfg, gstate))
-    p = np.asarray(gstate.pressure)
+    p = np.asarray(gstate.pressure) + gcfg.reference_pressure   # absolute = gauge + reference
     mio.write_grid(out / "gas.vti", lo, h, {"pressure": p, "velocity": u})
     import matplotlib
     matplotlib.use("Agg", force=False)

@@ -85,8 +85,31 @@ DEFAULTS = {
         "batch": None,               # members per jitted batch (memory); None = all at once
         "metrics": None,             # columns to plot; None = p_abs_max and the first probe
     },
+    "gas": {                         # effect 'gas': the Euler-grid gas (mpsjax/gas.py, docs/two_phase.md)
+        "density": 1.2,              # rho_g [kg/m3]
+        "viscosity": 1.5e-5,         # kinematic nu_g [m2/s]
+        "cells_per_mm": 16,          # grid cells per mm along every axis
+        "boundaries": None,          # per axis: periodic | wall | outflow | [lower, upper]; None = scene's
+        "courant": 0.5,              # gas dt <= courant dx / |u|max, sub-cycled within the liquid dt
+        "viscous_number": 0.2,       # gas dt <= viscous_number dx^2 / nu_g (explicit diffusion)
+        "max_substeps": 16,          # static bound on gas steps per liquid step (more: the run fails)
+        "ib_iterations": 3,          # direct-forcing / projection passes per gas step
+        "sponge_cells": 8,           # a periodic jet axis only: absorbing layer at the outlet
+        "sponge_rate": 4.0e5,        # ... its relaxation rate [1/s]
+        "reference_pressure": 0.0,   # [Pa] added to the written gas pressure (incompressible gas)
+    },
+    "coupling": {                    # effect 'gas': the regions of the paper's Fig. 12 (coupling.py)
+        "alpha_large": 0.5,          # liquid volume fraction above which: large interface (IB)
+        "free_ratio": 0.3,           # surface particle with n < free_ratio n0: free particle (drag)
+    },
     "geometry": {},                  # scene-specific keys, checked by the scene builder
 }
+
+# geometry keys of the jet scenes before the gas section existed -> their gas.* key
+_LEGACY_GAS = {"gas_cells_per_mm": "cells_per_mm", "gas_density": "density",
+               "gas_viscosity": "viscosity", "gas_max_substeps": "max_substeps",
+               "gas_boundaries": "boundaries", "sponge_cells": "sponge_cells",
+               "sponge_rate": "sponge_rate"}
 
 _FREE_SECTIONS = ("geometry",)
 
@@ -279,6 +302,7 @@ def validate(cfg: dict) -> None:
                                               for c in g):
             raise ConfigError(f"gravity: expected a list of numbers, got {g!r}")
     scene = SCENES[cfg["scene"]]
+    _gas_section(cfg, scene)
     scene.check(cfg)
     effects = cfg["effects"] if cfg["effects"] is not None else list(scene.effects)
     if cfg["fluid"]["surface_tension"] > 0 and "surface_tension" not in effects:
@@ -287,3 +311,42 @@ def validate(cfg: dict) -> None:
     dt_max = scene.setting(cfg, "time.dt_max")
     if dt_max is not None and cfg["time"]["dt_min"] >= dt_max:
         raise ConfigError(f"time.dt_min: {cfg['time']['dt_min']} must be below time.dt_max ({dt_max})")
+
+
+def _gas_section(cfg, scene) -> None:
+    """Validate ``gas:`` and ``coupling:``; move the jet scenes' former ``geometry.gas_*`` keys
+    there (with a FutureWarning; a conflicting value is an error); settings of either section
+    on a scene without the 'gas' effect are an error (they would be ignored)."""
+    import warnings
+    geo, gas = cfg["geometry"], cfg["gas"]
+    for old, new in _LEGACY_GAS.items():
+        if old in geo and "gas" in scene.effects:
+            v = geo.pop(old)
+            if gas[new] != DEFAULTS["gas"][new] and gas[new] != v:
+                raise ConfigError(f"geometry.{old}: {v!r} conflicts with gas.{new} = {gas[new]!r} "
+                                  f"(geometry.{old} is the old name of gas.{new})")
+            gas[new] = v
+            warnings.warn(f"geometry.{old} is deprecated: use gas.{new}", FutureWarning, stacklevel=3)
+    _num(cfg, "gas.density", 0, lo_open=True)
+    _num(cfg, "gas.viscosity", 0)
+    _num(cfg, "gas.cells_per_mm", 0, lo_open=True)
+    _num(cfg, "gas.courant", 0, 1, lo_open=True)
+    _num(cfg, "gas.viscous_number", 0, 1, lo_open=True)
+    _num(cfg, "gas.max_substeps", 1, integer=True)
+    _num(cfg, "gas.ib_iterations", 1, integer=True)
+    _num(cfg, "gas.sponge_cells", 0, integer=True)
+    _num(cfg, "gas.sponge_rate", 0)
+    _num(cfg, "gas.reference_pressure")
+    b = gas["boundaries"]
+    if b is not None and (not isinstance(b, list) or len(b) != scene.dim):
+        raise ConfigError(f"gas.boundaries: expected a list of {scene.dim} entries (one per axis: "
+                          f"periodic | wall | outflow | [lower, upper]), got {b!r}")
+    _num(cfg, "coupling.alpha_large", 0, 1, lo_open=True)
+    _num(cfg, "coupling.free_ratio", 0, 1, lo_open=True)
+    effects = cfg["effects"] if cfg["effects"] is not None else list(scene.effects)
+    if "gas" not in effects:
+        for sec in ("gas", "coupling"):
+            for k, v in cfg[sec].items():
+                if v != DEFAULTS[sec][k]:
+                    raise ConfigError(f"{sec}.{k}: is set but scene {scene.name} has no 'gas' "
+                                      "effect (it would be ignored)")

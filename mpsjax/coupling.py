@@ -235,28 +235,33 @@ def build_jet(cfg, scene):
                 length=max(g["channel_length"], re), velocity=g["velocity"], spacing=l0,
                 layers=layers)
     pos, vel, kind, active = nz.particles(nz.slots_for(t_end))
-    per_mm = g["gas_cells_per_mm"]
+    gs = cfg["gas"]
+    per_mm = gs["cells_per_mm"]
     upstream = nz.inlet - layers * l0 - 2e-4
     lengths = [g["box_length"] - upstream] + [g["box_height"]] * (d - 1)
     shape = tuple(max(8, round(L * 1e3 * per_mm)) for L in lengths)
     domain = ((upstream, g["box_length"]),) + ((-0.5 * g["box_height"], 0.5 * g["box_height"]),) * (d - 1)
-    # geometry.gas_boundaries: gas.GasConfig boundaries per axis (the jet yamls open every side,
+    # gas.boundaries: gas.GasConfig boundaries per axis (the jet yamls open every side,
     # pressure outflow: docs/two_phase.md); default a periodic jet axis and walls across, with
-    # the sponge (sponge_cells, sponge_rate) at the far end, which only a periodic axis gets
-    bnd = g.get("gas_boundaries") or ["periodic"] + ["wall"] * (d - 1)
-    bnd = bnd if isinstance(bnd, str) else tuple(bnd)        # a bare string: GasConfig's error
-    sponge_cells = min(int(g["sponge_cells"]), shape[0] // 2)
-    periodic_axis = len(bnd) > 0 and bnd[0] == "periodic"
+    # the sponge (gas.sponge_cells, gas.sponge_rate) at the far end, which only a periodic axis gets
+    bnd = gs["boundaries"] or ["periodic"] + ["wall"] * (d - 1)
+    bnd = tuple(tuple(b) if isinstance(b, list) else b for b in bnd)
+    sponge_cells = min(int(gs["sponge_cells"]), shape[0] // 2)
+    periodic_axis = bnd[0] == "periodic"
     gcfg = gas_mod.GasConfig(shape=shape, domain=domain, boundaries=bnd,
-                             density=g["gas_density"], viscosity=g["gas_viscosity"],
-                             max_substeps=int(g["gas_max_substeps"]),
-                             sponge=((0, "upper", sponge_cells, g["sponge_rate"]),)
-                             if periodic_axis else ())
+                             density=gs["density"], viscosity=gs["viscosity"],
+                             courant=gs["courant"], viscous_number=gs["viscous_number"],
+                             max_substeps=int(gs["max_substeps"]),
+                             ib_iterations=int(gs["ib_iterations"]),
+                             reference_pressure=float(gs["reference_pressure"]),
+                             sponge=((0, "upper", sponge_cells, gs["sponge_rate"]),)
+                             if periodic_axis and sponge_cells > 0 and gs["sponge_rate"] > 0 else ())
+    ccfg = CouplingConfig(**cfg["coupling"])
     rho = cfg["fluid"]["density"]
     probes = jet_probes(nz, gcfg, l0, re, rho)
     return SceneData(pos, vel, kind, nz.velocity, rho * nz.velocity ** 2, probes,
                      {"velocity": nz.velocity, "injection_rate": nz.rate()},
-                     extra={"active": active, "nozzle": nz, "gas": gcfg})
+                     extra={"active": active, "nozzle": nz, "gas": gcfg, "coupling": ccfg})
 
 
 def nozzle_solid(gcfg, nozzle):
@@ -390,7 +395,8 @@ def simulate_coupled(b, progress=None, output_times=(), on_output=None, after_ch
     n_chunks = max(1, math.ceil(t_end / (dt0 * length) - 1e-9))
     dt = t_end / (n_chunks * length)
     names = tuple(b.probes)
-    step = make_coupled_step(model, gcfg, CouplingConfig(), nozzle_solid(gcfg, nz))
+    step = make_coupled_step(model, gcfg, extra.get("coupling", CouplingConfig()),
+                             nozzle_solid(gcfg, nz))
 
     def step_rows(params, c, idx, dt, tight=None):
         c2, info = step(params, c, idx, dt, tight)

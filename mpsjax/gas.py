@@ -62,7 +62,9 @@ class GasConfig:
     dx^2 / (2^d nu)); max_substeps: static bound on gas steps per liquid step; convection: one of
     CONVECTION ('linear' = second-order central, periodic boxes only); ib_iterations:
     forcing/projection passes of the direct forcing per step; sponge: absorbing layers
-    (axis, side, cells, rate [1/s]) (docs/two_phase.md; the periodic jet box's outlet).
+    (axis, side, cells, rate [1/s]) (docs/two_phase.md; the periodic jet box's outlet);
+    reference_pressure: the absolute pressure the incompressible gas's gauge pressure is
+    offset by in the outputs (the paper's 50 kPa; it changes nothing in the dynamics).
     """
 
     shape: tuple[int, ...]
@@ -76,6 +78,7 @@ class GasConfig:
     convection: str = "van_leer"
     ib_iterations: int = 3
     sponge: tuple[tuple[int, str, int, float], ...] = ()
+    reference_pressure: float = 0.0   # [Pa] added to the written pressure (api.write_gas)
 
     def __post_init__(self):
         d = len(self.shape)

@@ -234,11 +234,10 @@ def _scene(name, dim, summary, geometry, defaults, effects, builder):
     return Scene(name, dim, summary, geometry, defaults, tuple(effects), builder)
 
 
-# the jet nozzle, gas box and gas of the paper's sec. 4.3 (jet2d: a sheet; jet3d: a square jet)
+# the jet nozzle and gas box of the paper's sec. 4.3 (jet2d: a sheet; jet3d: a square jet); the
+# gas itself is the config's gas: section
 _JET_GEOMETRY = {"width": 5e-4, "velocity": 20.0, "channel_length": 2e-4, "box_length": 3e-3,
-                 "box_height": 2e-3, "gas_cells_per_mm": 16, "gas_density": 1.2,
-                 "gas_viscosity": 1.5e-5, "gas_max_substeps": 16, "sponge_cells": 8,
-                 "sponge_rate": 4e5, "gas_boundaries": None}
+                 "box_height": 2e-3}
 
 SCENES = {
     s.name: s for s in [

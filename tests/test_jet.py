@@ -2,6 +2,7 @@
 mpsjax.simulate): completed to a short t_end, penetration ~ u t, gas entrained along the jet,
 probes in probes.csv; the droplet counter on a synthetic state."""
 import csv
+import dataclasses
 import json
 
 import jax
@@ -98,6 +99,34 @@ def test_gas_effects_only_in_gas_scenes():
                            overrides=["effects=[viscosity, surface_tension, walls, gas]"])
 
 
+def test_gas_section_configures_the_gas_and_coupling():
+    """gas: and coupling: reach the gas box and the coupled step's regions; the former
+    geometry.gas_* names still load (with a warning naming the new key) and give the same box;
+    gas settings on a scene without gas, and bad values, are errors naming the key."""
+    base = mpsjax.build(mpsjax.load_config("configs/jet2d.yaml")).scene.extra
+    b = mpsjax.build(mpsjax.load_config("configs/jet2d.yaml", overrides=[
+        "gas.cells_per_mm=8", "gas.density=2.4", "gas.courant=0.3",
+        "gas.boundaries=[periodic, wall]", "coupling.alpha_large=0.7", "coupling.free_ratio=0.2"]))
+    g0, g = base["gas"], b.scene.extra["gas"]
+    assert all(abs(2 * n - n0) <= 1 for n, n0 in zip(g.shape, g0.shape)), (g.shape, g0.shape)
+    assert (g.density, g.courant, g.boundaries) == (2.4, 0.3, ("periodic", "wall"))
+    assert g.sponge and not g0.sponge            # the sponge goes with a periodic jet axis
+    assert b.scene.extra["coupling"] == coupling.CouplingConfig(alpha_large=0.7, free_ratio=0.2)
+    with pytest.warns(FutureWarning, match="geometry.gas_density is deprecated: use gas.density"):
+        cfg = mpsjax.load_config("configs/jet2d.yaml", overrides=["geometry.gas_density=2.4"])
+    assert mpsjax.build(cfg).scene.extra["gas"] == dataclasses.replace(g0, density=2.4)
+    for ov, msg in ((["gas.density=3", "geometry.gas_density=2.4"], "conflicts with gas.density"),
+                    (["gas.boundaries=[outflow]"], "gas.boundaries: expected a list of 2"),
+                    (["gas.boundaries=[outflow, sideways]"], "gas.boundaries"),
+                    (["coupling.free_ratio=0"], "coupling.free_ratio: must be > 0"),
+                    (["gas.max_substeps=1.5"], "gas.max_substeps: expected an integer"),
+                    (["gas.cells_per_mm=-1"], "gas.cells_per_mm: must be > 0")):
+        with pytest.raises(ConfigError, match=msg):
+            mpsjax.build(mpsjax.load_config("configs/jet2d.yaml", overrides=ov))
+    with pytest.raises(ConfigError, match="gas.density: is set but scene swirl2d has no 'gas'"):
+        mpsjax.load_config(data={"scene": "swirl2d", "gas": {"density": 2.0}})
+
+
 def test_jet3d_builds_square_nozzle():
     """jet3d (the paper's set-up) builds: a 10 x 10 particle square opening, walls on both
     lateral axes around it, inactive slots for the inflow to t_end, a 3D gas box."""
@@ -123,6 +152,7 @@ def test_gas_fields_written_for_paraview(tmp_path):
     rng = np.random.default_rng(0)
     vel = tuple(rng.normal(size=gcfg.shape) for _ in range(gcfg.dim))
     gs = gas.make_gas_state(gcfg, vel).replace(pressure=jnp.asarray(rng.normal(size=gcfg.shape)))
+    gcfg = dataclasses.replace(gcfg, reference_pressure=5e4)   # written as absolute pressure
     mpsjax.api.write_gas(tmp_path, gcfg, gs)
     r = vtk.vtkXMLImageDataReader()
     r.SetFileName(str(tmp_path / "gas.vti"))
@@ -134,7 +164,7 @@ def test_gas_fields_written_for_paraview(tmp_path):
     assert u.shape == (np.prod(gcfg.shape), gcfg.dim)
     # x index fastest in VTK: cell (i, j) is p[i + nx j]
     nx = gcfg.shape[0]
-    assert p[3 + nx * 2] == pytest.approx(float(gs.pressure[3, 2]))
+    assert p[3 + nx * 2] == pytest.approx(5e4 + float(gs.pressure[3, 2]))
     assert u[3 + nx * 2, 0] == pytest.approx(0.5 * float(gs.velocity[0][3, 2] + gs.velocity[0][2, 2]))
     assert (tmp_path / "gas_slice.png").stat().st_size > 1000
 

@@ -9,7 +9,7 @@ on y = 0; all sizes, speeds and fluid properties read from ``configs/jet2d.yaml`
 x = 0 is the nozzle plate (no-slip wall; in jet2d the gas faces upstream of the exit beside the
 opening are solid); x = box_length is an open outlet (totalPressure p0 = 0,
 pressureInletOutletVelocity, inletOutlet alpha); y = +-box_height / 2 are walls or open outlets
-as jet2d's ``geometry.gas_boundaries`` across the jet (``wall`` / ``outflow``; the older default,
+as jet2d's ``gas.boundaries`` across the jet (``wall`` / ``outflow``; the older default,
 a periodic jet axis with walls across, gives walls).  One cell in z (front/back empty), uniform
 square cells h.  The box starts with still air.  jet3d (``--config configs/jet3d.yaml``): the
 same in 3D, 3 x 3 blocks in y and z, the square |y|, |z| < width / 2 the inlet, the four sides
@@ -87,16 +87,16 @@ def jet_from_config(path=CONFIG, box_length=None):
         raise ValueError(f"{path}: scene is {cfg['scene']!r}, this generator is for {' / '.join(SCENES)}")
     sc = SCENES_[cfg["scene"]]
     g = sc.geom(cfg)
-    bnd = list(g.get("gas_boundaries") or ["periodic"] + ["wall"] * (sc.dim - 1))
+    bnd = list(cfg["gas"]["boundaries"] or ["periodic"] + ["wall"] * (sc.dim - 1))
     if len(set(bnd[1:])) != 1 or bnd[1] not in ("wall", "outflow"):
-        raise ValueError(f"{path}: geometry.gas_boundaries across the jet is {bnd[1:]!r}; the VOF case "
+        raise ValueError(f"{path}: gas.boundaries across the jet is {bnd[1:]!r}; the VOF case "
                          "has all 'wall' or all 'outflow' sides")
     if box_length is not None and not 0 < box_length <= g["box_length"]:
         raise ValueError(f"box_length {box_length} must be in (0, geometry.box_length = {g['box_length']}]")
     return Jet(width=g["width"], velocity=g["velocity"],
                box_length=g["box_length"] if box_length is None else box_length,
                box_height=g["box_height"], rho_l=cfg["fluid"]["density"],
-               nu_l=cfg["fluid"]["viscosity"], rho_g=g["gas_density"], nu_g=g["gas_viscosity"],
+               nu_l=cfg["fluid"]["viscosity"], rho_g=cfg["gas"]["density"], nu_g=cfg["gas"]["viscosity"],
                sigma=cfg["fluid"]["surface_tension"], t_end=float(sc.setting(cfg, "time.t_end")),
                output_every=float(cfg["output"]["interval"]),
                l0=float(sc.setting(cfg, "particles.spacing")), lateral=bnd[1], dim=sc.dim)
