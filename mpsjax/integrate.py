@@ -86,7 +86,7 @@ def make_chunk(model: Model, limits: Limits, probes: Dict[str, Callable], length
         dt, dt_courant, umax = time_step(model, params, s, t_target)
         act = s.active
         # the list is used at r^n and at r* = r^n + dt u*: keep room for the move (see
-        # neighbors._used_skin), and check r* afterwards
+        # neighbors._slack), and check r* afterwards
         nbrs = neighbors.update(c.nbrs, s.position, act, velocity=s.velocity, dt=dt)
         new, info = step(params, s, nbrs.idx, dt, nbrs.tight_capacity)
         valid = neighbors.still_valid(nbrs, info.position_star, act)

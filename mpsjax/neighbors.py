@@ -149,87 +149,107 @@ def _rebuild(nbrs: NeighborList, position, active) -> NeighborList:
         max_bucket=jnp.maximum(nbrs.max_bucket, mb))
 
 
-def _rigid_fit(reference, position, w):
-    """Least-squares rigid motion x ~ R x0 + c of the weighted particles (Kabsch 1976):
-    H = sum w (x0 - c0)(x - c)^T = U S V^T, R = V diag(1, .., det(V U^T)) U^T, c = c_x - R c0."""
-    ws = jnp.maximum(jnp.sum(w), 1.0)
-    c0 = jnp.sum(w[:, None] * reference, 0) / ws
-    c1 = jnp.sum(w[:, None] * position, 0) / ws
-    h = (w[:, None] * (reference - c0)).T @ (position - c1)
+def _centred(x, w):
+    c = jnp.sum(w[:, None] * x, 0) / jnp.maximum(jnp.sum(w), 1.0)
+    return c, x - c
+
+
+def _rigid_fit(a, b, w):
+    """Least-squares rotation b ~ R a of centred point sets (Kabsch 1976):
+    H = sum w a b^T = U S V^T, R = V diag(1, .., det(V U^T)) U^T."""
+    h = (w[:, None] * a).T @ b
     u, _, vt = jnp.linalg.svd(h)
     flip = jnp.sign(jnp.linalg.det(vt.T @ u.T))
     dsign = jnp.ones(h.shape[0], h.dtype).at[-1].set(jnp.where(flip == 0, 1.0, flip))
-    rot = vt.T @ (dsign[:, None] * u.T)
-    return rot, c1 - rot @ c0
+    return vt.T @ (dsign[:, None] * u.T)
 
 
-def _rigid_velocity(position, velocity, w):
-    """Least-squares rigid velocity field u ~ v_c + Omega x (x - x_c) of the weighted particles
-    (linear and angular momentum of unit masses: v_c = mean u, I Omega = L); returns (u_rigid,
-    |Omega|)."""
-    ws = jnp.maximum(jnp.sum(w), 1.0)
-    xc = jnp.sum(w[:, None] * position, 0) / ws
-    vc = jnp.sum(w[:, None] * velocity, 0) / ws
-    r = position - xc
-    if position.shape[1] == 2:
-        cross = r[:, 0] * velocity[:, 1] - r[:, 1] * velocity[:, 0]
-        om = jnp.sum(w * cross) / jnp.maximum(jnp.sum(w * jnp.sum(r * r, -1)), jnp.finfo(r.dtype).tiny)
-        rot = om * jnp.stack([-r[:, 1], r[:, 0]], -1)
-        return vc + rot, jnp.abs(om)
-    r2 = jnp.sum(w * jnp.sum(r * r, -1))
-    inertia = r2 * jnp.eye(3, dtype=r.dtype) - (w[:, None] * r).T @ r
-    ang = jnp.sum(w[:, None] * jnp.cross(r, velocity), 0)
-    om = jnp.linalg.solve(inertia + 1e-12 * jnp.maximum(r2, 1.0) * jnp.eye(3, dtype=r.dtype), ang)
-    return vc + jnp.cross(om, r), jnp.linalg.norm(om)
+def _affine_fit(a, b, w):
+    """Least-squares linear map b ~ F a of centred point sets: F = (sum w b a^T)(sum w a a^T)^-1
+    (regularised, so a degenerate set still gives a finite F)."""
+    d = a.shape[1]
+    aa = (w[:, None] * a).T @ a
+    ba = (w[:, None] * b).T @ a
+    reg = 1e-12 * jnp.maximum(jnp.trace(aa), jnp.finfo(a.dtype).tiny) * jnp.eye(d, dtype=a.dtype)
+    return jnp.linalg.solve(aa + reg, ba.T).T
 
 
-def _used_skin(nbrs: NeighborList, position, active, velocity=None, dt=0.0):
-    """How much of skin/2 the list has used: the largest displacement since the last rebuild
-    plus, with ``velocity``, room for the next move (1.25 dt |u|: the list is also used at
-    r* = r^n + dt u*, and u* may exceed u^n by the explicit forces).
+def _slack(nbrs: NeighborList, position, active, velocity=None, dt=0.0):
+    """How far [m] every particle may still move before the list can miss a pair (negative: it
+    may already), with ``velocity`` less the room for the next move (the list is also used at
+    r* = r^n + dt u*; u* may exceed u^n by the explicit forces: 25% spare).
 
-    Measured in the fixed frame and in the best-fit rigid frame, whichever is smaller:
-    distances are invariant under a rigid motion T, so if |x_i - T x0_i| <= skin/2 for all i, a
-    pair absent from the list (|x0_i - x0_j| >= r_search + skin) is still >= r_search apart.
-    A swirl's rotation or a jet's translation then costs no rebuilds; in the rigid frame the
-    next move is measured against the fitted rigid velocity, plus the (|Omega| dt)^2/2 r_max
-    by which a rotation leaves its linearisation."""
-    position = jax.lax.stop_gradient(position)
-    reference = jax.lax.stop_gradient(nbrs.reference)
-    w = active.astype(position.dtype)
-    fixed = jnp.max(jnp.where(active, jnp.linalg.norm(position - reference, axis=-1), 0.0))
-    rot, c = _rigid_fit(reference, position, w)
-    moved = reference @ rot.T + c
-    rigid = jnp.max(jnp.where(active, jnp.linalg.norm(position - moved, axis=-1), 0.0))
+    Measured in three frames x ~ F x0 + c fitted to the positions at the last rebuild, and the
+    best is taken; each is exact for its own F, however poor the fit.  A pair absent from the
+    list had |x0_i - x0_j| >= r_search + skin = r_c, so with e = max|x_i - F x0_i - c| it is now
+    at least sigma_min(F) r_c - 2 e apart, and no pair is missed while
+    e <= (sigma_min(F) r_c - r_search) / 2:
+      * fixed (F = I): the usual Verlet criterion, e <= skin/2;
+      * rigid (F = R, Kabsch): sigma_min = 1, so a swirl's rotation or a jet's translation uses
+        none of the skin;
+      * affine (least squares): an elliptical drop's stretching uses little of it.
+    For the next move the velocity is measured against the same frame's fitted velocity field
+    u ~ v_c + G (x - x_c): e grows by at most dt |G| e + 1.25 dt max|u - u_fit| (+ (|G| dt)^2/2
+    r_max for a rigid rotation's curvature) and sigma_min shrinks by at most a factor
+    1 - dt |G|."""
+    x = jax.lax.stop_gradient(position)
+    x0 = jax.lax.stop_gradient(nbrs.reference)
+    w = active.astype(x.dtype)
+    r_c = nbrs.cutoff
+    r_s = nbrs.cutoff - nbrs.skin
+    c0, a = _centred(x0, w)
+    c1, b = _centred(x, w)
+    amax = lambda v: jnp.max(jnp.where(active, v, 0.0))
+    frames = {"fixed": jnp.eye(x.shape[1], dtype=x.dtype), "rigid": _rigid_fit(a, b, w),
+              "affine": _affine_fit(a, b, w)}
     if velocity is not None:
-        velocity = jax.lax.stop_gradient(velocity)
-        speed = jnp.sqrt(jnp.max(jnp.where(active, jnp.sum(velocity**2, -1), 0.0)))
-        u_rig, om = _rigid_velocity(position, velocity, w)
-        rel = jnp.sqrt(jnp.max(jnp.where(active, jnp.sum((velocity - u_rig) ** 2, -1), 0.0)))
-        xc = jnp.sum(w[:, None] * position, 0) / jnp.maximum(jnp.sum(w), 1.0)
-        rmax = jnp.max(jnp.where(active, jnp.linalg.norm(position - xc, axis=-1), 0.0))
-        fixed = fixed + 1.25 * dt * speed
-        rigid = rigid * (1.0 + om * dt) + 1.25 * dt * rel + 0.5 * (om * dt) ** 2 * rmax
-    return jnp.minimum(fixed, rigid)
+        u = jax.lax.stop_gradient(velocity)
+        vc, uc = _centred(u, w)
+        g_aff = _affine_fit(b, uc, w)
+        g_rig = 0.5 * (g_aff - g_aff.T)          # the rotation part of the velocity gradient
+        rmax = amax(jnp.linalg.norm(b, axis=-1))
+        fits = {"fixed": (jnp.zeros_like(g_aff), jnp.zeros_like(u)),
+                "rigid": (g_rig, vc + b @ g_rig.T),
+                "affine": (g_aff, vc + b @ g_aff.T)}
+    best = -jnp.inf
+    for name, f in frames.items():
+        if name == "fixed":
+            e = amax(jnp.linalg.norm(x - x0, axis=-1))
+            sig = jnp.asarray(1.0, x.dtype)
+        else:
+            e = amax(jnp.linalg.norm(b - a @ f.T, axis=-1))
+            sig = jnp.linalg.svd(f, compute_uv=False)[-1] if name == "affine" else 1.0
+        if velocity is not None:
+            g, u_fit = fits[name]
+            gn = jnp.linalg.norm(g, 2)
+            rel = amax(jnp.linalg.norm(u - u_fit, axis=-1))
+            e = e * (1.0 + dt * gn) + 1.25 * dt * rel
+            if name == "rigid":
+                e = e + 0.5 * (gn * dt) ** 2 * rmax
+            if name == "affine":
+                sig = sig * jnp.maximum(1.0 - dt * gn, 0.0)
+        best = jnp.maximum(best, 0.5 * (sig * r_c - r_s) - e)
+    return best
 
 
 def max_displacement(nbrs: NeighborList, position, active):
-    """Largest displacement from the reference positions, in the fixed or best rigid frame."""
-    return _used_skin(nbrs, position, active)
+    """The displacement since the last rebuild, as the fixed-frame Verlet criterion would see
+    it: skin/2 less the slack of the best frame (``_slack``)."""
+    return 0.5 * nbrs.skin - _slack(nbrs, position, active)
 
 
 def update(nbrs: NeighborList, position, active, margin=0.0, force=False, velocity=None,
            dt=0.0) -> NeighborList:
-    """Rebuild if the used skin (``_used_skin``: displacement since the last rebuild and, with
-    ``velocity`` and ``dt``, room for the next move) plus ``margin`` exceeds ``skin/2``."""
-    need = (_used_skin(nbrs, position, active, velocity, dt) + margin > 0.5 * nbrs.skin) | force
+    """Rebuild if the slack (``_slack``: what is left of the skin after the displacement since
+    the last rebuild and, with ``velocity`` and ``dt``, the next move) is below ``margin``."""
+    need = (_slack(nbrs, position, active, velocity, dt) < margin) | force
     return jax.lax.cond(need, lambda: _rebuild(nbrs, position, active), lambda: nbrs)
 
 
 def still_valid(nbrs: NeighborList, position, active):
-    """True while every particle is within skin/2 of its reference position, in the fixed or
-    the best rigid frame (and no overflow)."""
-    return (_used_skin(nbrs, position, active) <= 0.5 * nbrs.skin) & ~nbrs.overflow
+    """True while no pair within r_search can be missing from the list (``_slack`` >= 0) and no
+    rebuild overflowed."""
+    return (_slack(nbrs, position, active) >= 0.0) & ~nbrs.overflow
 
 
 def allocate(position, active, r_search, skin, capacity_factor=1.5, backend="hash",

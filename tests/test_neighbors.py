@@ -125,3 +125,23 @@ def test_both_backends_give_the_same_run():
         assert r.status == "completed"
         out[backend] = r.rows["p_centre"]
     np.testing.assert_allclose(out["hash"], out["jax_md"], rtol=1e-9)
+
+
+def test_affine_stretch_keeps_the_list_valid_while_sigma_min_allows(rng):
+    """A stretch x -> F x0 (an elliptical drop's flow) leaves every pair absent from the list at
+    least sigma_min(F) (r_search + skin) apart: no rebuild while that is >= r_search (checked by
+    brute force), a rebuild once the compression is stronger."""
+    x = lattice(12, 2, 0.1) + rng.normal(scale=0.01, size=(144, 2))
+    act = jnp.ones(len(x), bool)
+    nb = neighbors.allocate(x, act, 0.21, 0.1)            # r_c = 0.31
+    y = x @ np.diag([1.2, 1 / 1.2]).T                      # sigma_min 0.83: 0.83 r_c > 0.21
+    assert np.max(np.linalg.norm(y - x, axis=1)) > 0.1     # far beyond the fixed frame's skin/2
+    nb2 = neighbors.update(nb, jnp.asarray(y), act)
+    assert int(nb2.rebuilds) == int(nb.rebuilds) and bool(neighbors.still_valid(nb, y, act))
+    m = _brute(y, np.ones(len(y), bool), 0.21)
+    idx = np.asarray(nb2.idx)
+    for i in range(len(y)):
+        assert set(np.nonzero(m[i])[0]) <= set(idx[i][idx[i] < len(y)]), i
+    z = x @ np.diag([1.6, 1 / 1.6]).T                      # sigma_min 0.62: 0.62 r_c < 0.21
+    assert not bool(neighbors.still_valid(nb, z, act))
+    assert int(neighbors.update(nb, jnp.asarray(z), act).rebuilds) == int(nb.rebuilds) + 1
