@@ -375,7 +375,6 @@ def simulate_coupled(b, progress=None, output_times=(), on_output=None, after_ch
 
     from . import inflow as inflow_mod
     from . import neighbors
-    from .config import ConfigError
     from .integrate import Result
 
     cfg, model, params = b.config, b.model, b.params
@@ -395,8 +394,7 @@ def simulate_coupled(b, progress=None, output_times=(), on_output=None, after_ch
     n_chunks = max(1, math.ceil(t_end / (dt0 * length) - 1e-9))
     dt = t_end / (n_chunks * length)
     names = tuple(b.probes)
-    step = make_coupled_step(model, gcfg, extra.get("coupling", CouplingConfig()),
-                             nozzle_solid(gcfg, nz))
+    step = make_coupled_step(model, gcfg, extra["coupling"], nozzle_solid(gcfg, nz))
 
     def step_rows(params, c, idx, dt, tight=None):
         c2, info = step(params, c, idx, dt, tight)

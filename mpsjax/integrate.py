@@ -69,7 +69,7 @@ def time_step(model: Model, params, state: State, t_end):
     # the last two steps share the remainder when it is less than 2 dt
     rem = t_end - state.time
     dt = jnp.where(rem <= dt, rem, jnp.where(rem < 2 * dt, 0.5 * rem, dt))
-    return dt, jnp.minimum(dt_c, dt_v), umax
+    return dt, jnp.minimum(dt_c, dt_v)
 
 
 def make_chunk(model: Model, limits: Limits, probes: Dict[str, Callable], length: int):
@@ -83,7 +83,7 @@ def make_chunk(model: Model, limits: Limits, probes: Dict[str, Callable], length
 
     def one(params, c: Carry, t_target):
         s = c.state
-        dt, dt_courant, umax = time_step(model, params, s, t_target)
+        dt, dt_courant = time_step(model, params, s, t_target)
         act = s.active
         # the list is used at r^n and at r* = r^n + dt u*: keep room for the move (see
         # neighbors._slack), and check r* afterwards

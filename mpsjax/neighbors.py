@@ -2,7 +2,8 @@
 
 A neighbour list holds, for every particle, the indices of the particles within
 ``cutoff = r_search + skin`` at the last rebuild (padding index N).  It stays valid while no
-particle has moved more than ``skin/2`` from where it was at that rebuild; ``update`` rebuilds
+particle has moved more than ``skin/2`` from where it was at that rebuild, measured in the best
+of a fixed, a rigid and an affine frame fitted to the motion (``_slack``); ``update`` rebuilds
 inside jit when that is about to be violated.  A rebuild whose counts exceed the static
 capacities sets ``overflow``: the caller must discard the steps computed since and re-allocate
 (``allocate`` again, with larger capacities) outside jit -- never use an overflowed list.
@@ -195,54 +196,46 @@ def _slack(nbrs: NeighborList, position, active, velocity=None, dt=0.0):
     x = jax.lax.stop_gradient(position)
     x0 = jax.lax.stop_gradient(nbrs.reference)
     w = active.astype(x.dtype)
-    r_c = nbrs.cutoff
+    d = x.shape[1]
     r_s = nbrs.cutoff - nbrs.skin
     c0, a = _centred(x0, w)
     c1, b = _centred(x, w)
     amax = lambda v: jnp.max(jnp.where(active, v, 0.0))
-    frames = {"fixed": jnp.eye(x.shape[1], dtype=x.dtype), "rigid": _rigid_fit(a, b, w),
-              "affine": _affine_fit(a, b, w)}
+    rot, lin = _rigid_fit(a, b, w), _affine_fit(a, b, w)
+    eye, zero = jnp.eye(d, dtype=x.dtype), jnp.zeros(d, x.dtype)
+    # (name, F, c, sigma_min(F)): x ~ x0 F^T + c
+    frames = [("fixed", eye, zero, 1.0), ("rigid", rot, c1 - rot @ c0, 1.0),
+              ("affine", lin, c1 - lin @ c0, jnp.linalg.svd(lin, compute_uv=False)[-1])]
     if velocity is not None:
         u = jax.lax.stop_gradient(velocity)
         vc, uc = _centred(u, w)
         g_aff = _affine_fit(b, uc, w)
         g_rig = 0.5 * (g_aff - g_aff.T)          # the rotation part of the velocity gradient
         rmax = amax(jnp.linalg.norm(b, axis=-1))
-        fits = {"fixed": (jnp.zeros_like(g_aff), jnp.zeros_like(u)),
-                "rigid": (g_rig, vc + b @ g_rig.T),
-                "affine": (g_aff, vc + b @ g_aff.T)}
+        # per frame: velocity gradient G, fitted velocity field, |G|
+        moves = {"fixed": (jnp.zeros_like(u), 0.0),
+                 "rigid": (vc + b @ g_rig.T, jnp.linalg.norm(g_rig, 2)),
+                 "affine": (vc + b @ g_aff.T, jnp.linalg.norm(g_aff, 2))}
     best = -jnp.inf
-    for name, f in frames.items():
-        if name == "fixed":
-            e = amax(jnp.linalg.norm(x - x0, axis=-1))
-            sig = jnp.asarray(1.0, x.dtype)
-        else:
-            e = amax(jnp.linalg.norm(b - a @ f.T, axis=-1))
-            sig = jnp.linalg.svd(f, compute_uv=False)[-1] if name == "affine" else 1.0
+    for name, f, c, sig in frames:
+        e = amax(jnp.linalg.norm(x - (x0 @ f.T + c), axis=-1))
         if velocity is not None:
-            g, u_fit = fits[name]
-            gn = jnp.linalg.norm(g, 2)
-            rel = amax(jnp.linalg.norm(u - u_fit, axis=-1))
-            e = e * (1.0 + dt * gn) + 1.25 * dt * rel
+            u_fit, gn = moves[name]
+            e = e * (1.0 + dt * gn) + 1.25 * dt * amax(jnp.linalg.norm(u - u_fit, axis=-1))
             if name == "rigid":
                 e = e + 0.5 * (gn * dt) ** 2 * rmax
             if name == "affine":
                 sig = sig * jnp.maximum(1.0 - dt * gn, 0.0)
-        best = jnp.maximum(best, 0.5 * (sig * r_c - r_s) - e)
+        best = jnp.maximum(best, 0.5 * (sig * nbrs.cutoff - r_s) - e)
     return best
 
 
-def max_displacement(nbrs: NeighborList, position, active):
-    """The displacement since the last rebuild, as the fixed-frame Verlet criterion would see
-    it: skin/2 less the slack of the best frame (``_slack``)."""
-    return 0.5 * nbrs.skin - _slack(nbrs, position, active)
-
-
-def update(nbrs: NeighborList, position, active, margin=0.0, force=False, velocity=None,
+def update(nbrs: NeighborList, position, active, force=False, velocity=None,
            dt=0.0) -> NeighborList:
     """Rebuild if the slack (``_slack``: what is left of the skin after the displacement since
-    the last rebuild and, with ``velocity`` and ``dt``, the next move) is below ``margin``."""
-    need = (_slack(nbrs, position, active, velocity, dt) < margin) | force
+    the last rebuild and, with ``velocity`` and ``dt``, the next move) is negative, or if
+    ``force``."""
+    need = (_slack(nbrs, position, active, velocity, dt) < 0.0) | force
     return jax.lax.cond(need, lambda: _rebuild(nbrs, position, active), lambda: nbrs)
 
 
