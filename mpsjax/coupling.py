@@ -434,7 +434,8 @@ def simulate_coupled(b, progress=None, output_times=(), on_output=None, after_ch
             if realloc > max_reallocations:
                 status, reason = "failed", "neighbour list overflowed too often"
                 break
-            nb = neighbors.grow(nb, cs.liquid.position, cs.liquid.active)
+            nb = neighbors.grow(nb_new, cs.liquid.position, cs.liquid.active,
+                                tight=not bool(nb_new.overflow))
             compiled = run.lower(params, cs, nb, dt, ist).compile()
             continue
         crow = {k: np.asarray(v) for k, v in crow.items()}

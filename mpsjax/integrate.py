@@ -86,7 +86,7 @@ def make_chunk(model: Model, limits: Limits, probes: Dict[str, Callable], length
         dt, dt_courant = time_step(model, params, s, t_target)
         act = s.active
         # the list is used at r^n and at r* = r^n + dt u*: keep room for the move (see
-        # neighbors._slack), and check r* afterwards
+        # neighbors._check), and check r* afterwards
         nbrs = neighbors.update(c.nbrs, s.position, act, velocity=s.velocity, dt=dt)
         new, info = step(params, s, nbrs.idx, dt, nbrs.tight_capacity)
         valid = neighbors.still_valid(nbrs, info.position_star, act)
@@ -218,7 +218,9 @@ def simulate(model: Model, params, state: State, limits: Limits, probes, chunk_l
                 return finish("failed", "neighbour list kept overflowing", carry)
             s = carry.state
             if code == REDO_OVERFLOW:
-                nb = neighbors.grow(new.nbrs, s.position, s.active)
+                # the list's own capacities, or else the per-step compacted list's
+                nb = neighbors.grow(new.nbrs, s.position, s.active,
+                                    tight=not bool(new.nbrs.overflow))
             else:
                 nb = neighbors.allocate(s.position, s.active, model.r_search,
                                         1.5 * carry.nbrs.skin, capacity_factor, backend=backend)

@@ -1,12 +1,13 @@
 """Neighbour search behind one small interface: ``allocate`` (outside jit), ``update`` (jittable).
 
 A neighbour list holds, for every particle, the indices of the particles within
-``cutoff = r_search + skin`` at the last rebuild (padding index N).  It stays valid while no
-particle has moved more than ``skin/2`` from where it was at that rebuild, measured in the best
-of a fixed, a rigid and an affine frame fitted to the motion (``_slack``); ``update`` rebuilds
-inside jit when that is about to be violated.  A rebuild whose counts exceed the static
-capacities sets ``overflow``: the caller must discard the steps computed since and re-allocate
-(``allocate`` again, with larger capacities) outside jit -- never use an overflowed list.
+``cutoff = r_search + skin`` at the last rebuild (padding index N).  ``update`` rebuilds it
+inside jit only when it may miss a pair within r_search (``_check``): particles still within
+about skin/2 of their place in the best of a fixed, a rigid and an affine frame fitted to the
+motion cannot miss one, and the few that are not ("movers") are checked directly against the
+cell grid.  A rebuild whose counts exceed the static capacities sets ``overflow``: the caller
+must discard the steps computed since and re-allocate (``allocate`` again, with larger
+capacities) outside jit -- never use an overflowed list.
 
 Backend ``hash`` (default): a cell list over an unbounded grid of cubic cells of side ``cutoff``,
 stored in a spatial hash table (Teschner et al. 2003), so particles may travel arbitrarily far
@@ -90,9 +91,9 @@ def _cell_key(cells):
     return k
 
 
-def _build_hash(position, active, cutoff, capacity, bucket_capacity, table_size):
-    """Cell-list build over a hashed infinite grid; returns (idx, max_count, max_bucket)."""
-    n, d = position.shape
+def _grid(position, active, cutoff, table_size):
+    """Particles sorted into hashed cells of side ``cutoff``: (cells, order, start, count) with
+    bucket b holding ``order[start[b] : start[b] + count[b]]`` (inactive slots in none)."""
     cells = _cells(position, cutoff)
     h = jnp.where(active, _hash(cells, table_size), table_size)  # inactive -> sentinel bucket
     order = jnp.argsort(h)
@@ -100,22 +101,47 @@ def _build_hash(position, active, cutoff, capacity, bucket_capacity, table_size)
     buckets = jnp.arange(table_size, dtype=jnp.int32)
     start = jnp.searchsorted(sorted_h, buckets, side="left").astype(jnp.int32)
     count = jnp.searchsorted(sorted_h, buckets, side="right").astype(jnp.int32) - start
+    return cells, order, start, count
+
+
+def _near(grid, active, query, bucket_capacity, table_size):
+    """Candidates (M, 3^d, B) of the particles ``query`` (M,) from the 3^d grid cells around
+    each (``None``: every particle), and the mask of the real ones: a hash collision's candidates are removed by comparing
+    cell coordinates, self and inactive slots are excluded.  Every particle within the cell side
+    of a query particle is among them while no bucket holds more than ``bucket_capacity``."""
+    cells, order, start, count = grid
+    n, d = cells.shape
+    if query is None:  # every particle (a rebuild): no gathers
+        query, qcells, qactive = jnp.arange(n), cells, active
+    else:
+        qcells, qactive = cells[query], active[query]
     offsets = jnp.asarray(list(itertools.product((-1, 0, 1), repeat=d)), jnp.int32)  # (3^d, d)
-    ncell = cells[:, None, :] + offsets[None, :, :]                                   # (N, 3^d, d)
-    hb = _hash(ncell, table_size)                                                     # (N, 3^d)
+    ncell = qcells[:, None, :] + offsets[None, :, :]                            # (M, 3^d, d)
+    hb = _hash(ncell, table_size)                                                     # (M, 3^d)
     slot = jnp.arange(bucket_capacity, dtype=jnp.int32)
-    pos_in_sorted = start[hb][..., None] + slot                                       # (N, 3^d, B)
+    pos_in_sorted = start[hb][..., None] + slot                                       # (M, 3^d, B)
     in_bucket = slot < count[hb][..., None]
     cand = order[jnp.clip(pos_in_sorted, 0, n - 1)]
-    key = _cell_key(cells)
-    same_cell = key[cand] == _cell_key(ncell)[:, :, None]  # drop hash collisions
+    same_cell = _cell_key(cells)[cand] == _cell_key(ncell)[:, :, None]  # drop hash collisions
+    real = in_bucket & same_cell & (cand != query[:, None, None]) & qactive[:, None, None]
+    return cand, real & active[cand]
+
+
+def _dist2(x, j, xi):
+    """|x_j - xi|^2 for an index array j and points xi (..., d) broadcastable against it, one
+    component at a time (fast scalar gathers; the same rounding wherever it is used)."""
     d2 = 0.0
-    for a in range(d):  # one component at a time: fast scalar gathers
-        xa = position[:, a]
-        d2 = d2 + (xa[cand] - xa[:, None, None]) ** 2
-    close = d2 < cutoff * cutoff
-    me = jnp.arange(n)[:, None, None]
-    ok = in_bucket & same_cell & close & (cand != me) & active[:, None, None] & active[cand]
+    for a in range(x.shape[1]):
+        d2 = d2 + (x[:, a][j] - xi[..., a]) ** 2
+    return d2
+
+
+def _build_hash(position, active, cutoff, capacity, bucket_capacity, table_size):
+    """Cell-list build over a hashed infinite grid; returns (idx, max_count, max_bucket)."""
+    n = position.shape[0]
+    grid = _grid(position, active, cutoff, table_size)
+    cand, real = _near(grid, active, None, bucket_capacity, table_size)
+    ok = real & (_dist2(position, cand, position[:, None, None, :]) < cutoff * cutoff)
     rank = _inclusive_rank(ok).reshape(n, -1) - 1
     ok = ok.reshape(n, -1)
     cand = cand.reshape(n, -1)
@@ -124,7 +150,7 @@ def _build_hash(position, active, cutoff, capacity, bucket_capacity, table_size)
     lin = jnp.where(ok & (rank < capacity), jnp.arange(n)[:, None] * capacity + rank, n * capacity)
     idx = jnp.full((n * capacity,), n, jnp.int32).at[lin.reshape(-1)].set(
         cand.reshape(-1).astype(jnp.int32), mode="drop", unique_indices=True).reshape(n, capacity)
-    return idx, jnp.max(counts).astype(jnp.int32), jnp.max(count).astype(jnp.int32)
+    return idx, jnp.max(counts).astype(jnp.int32), jnp.max(grid[3]).astype(jnp.int32)
 
 
 _build_hash_jit = jax.jit(_build_hash, static_argnums=(2, 3, 4, 5))
@@ -175,74 +201,139 @@ def _affine_fit(a, b, w):
     return jnp.linalg.solve(aa + reg, ba.T).T
 
 
-def _slack(nbrs: NeighborList, position, active, velocity=None, dt=0.0):
-    """How far [m] every particle may still move before the list can miss a pair (negative: it
-    may already), with ``velocity`` less the room for the next move (the list is also used at
-    r* = r^n + dt u*; u* may exceed u^n by the explicit forces: 25% spare).
+def _frames(nbrs: NeighborList, x, active, velocity=None, dt=0.0):
+    """Per fitted frame x ~ F x0 + c (fixed F = I; rigid, Kabsch; affine, least squares) of the
+    positions x0 at the last rebuild: (e, tau, spread), e (N,) each particle's distance from
+    its place in the frame, tau = (sigma_min(F) r_c - r_search)/2, and with ``velocity`` spread
+    = |G| r_c + 2 max|u - u_fit|, a bound on |u_i - u_j| for pairs within r_c (else 0).
 
-    Measured in three frames x ~ F x0 + c fitted to the positions at the last rebuild, and the
-    best is taken; each is exact for its own F, however poor the fit.  A pair absent from the
-    list had |x0_i - x0_j| >= r_search + skin = r_c, so with e = max|x_i - F x0_i - c| it is now
-    at least sigma_min(F) r_c - 2 e apart, and no pair is missed while
-    e <= (sigma_min(F) r_c - r_search) / 2:
-      * fixed (F = I): the usual Verlet criterion, e <= skin/2;
-      * rigid (F = R, Kabsch): sigma_min = 1, so a swirl's rotation or a jet's translation uses
-        none of the skin;
-      * affine (least squares): an elliptical drop's stretching uses little of it.
-    For the next move the velocity is measured against the same frame's fitted velocity field
-    u ~ v_c + G (x - x_c): e grows by at most dt |G| e + 1.25 dt max|u - u_fit| (+ (|G| dt)^2/2
-    r_max for a rigid rotation's curvature) and sigma_min shrinks by at most a factor
-    1 - dt |G|."""
-    x = jax.lax.stop_gradient(position)
+    Each frame is exact for its own F, however poor the fit: a pair absent from the list had
+    |x0_i - x0_j| >= r_search + skin = r_c, so it is now at least sigma_min(F) r_c - e_i - e_j
+    apart, and a pair with e_i, e_j <= tau cannot be missing.  The rigid frame (sigma_min = 1)
+    makes a swirl's rotation or a jet's translation free, the affine one an elliptical drop's
+    stretching.  With ``velocity`` e and tau are those after the next move too (the list is
+    also used at r* = r^n + dt u*, and u* may exceed u^n by the explicit forces: 25% spare),
+    measured against the frame's fitted velocity field u ~ v_c + G (x - x_c): e_i grows by at
+    most dt |G| e_i + 1.25 dt |u_i - u_fit,i| (+ (|G| dt)^2/2 |x_i - x_c| for a rigid
+    rotation's curvature) and sigma_min shrinks by at most a factor 1 - dt |G|."""
     x0 = jax.lax.stop_gradient(nbrs.reference)
     w = active.astype(x.dtype)
     d = x.shape[1]
     r_s = nbrs.cutoff - nbrs.skin
     c0, a = _centred(x0, w)
     c1, b = _centred(x, w)
-    amax = lambda v: jnp.max(jnp.where(active, v, 0.0))
     rot, lin = _rigid_fit(a, b, w), _affine_fit(a, b, w)
     eye, zero = jnp.eye(d, dtype=x.dtype), jnp.zeros(d, x.dtype)
     # (name, F, c, sigma_min(F)): x ~ x0 F^T + c
     frames = [("fixed", eye, zero, 1.0), ("rigid", rot, c1 - rot @ c0, 1.0),
               ("affine", lin, c1 - lin @ c0, jnp.linalg.svd(lin, compute_uv=False)[-1])]
     if velocity is not None:
-        u = jax.lax.stop_gradient(velocity)
+        u = velocity
         vc, uc = _centred(u, w)
         g_aff = _affine_fit(b, uc, w)
         g_rig = 0.5 * (g_aff - g_aff.T)          # the rotation part of the velocity gradient
-        rmax = amax(jnp.linalg.norm(b, axis=-1))
-        # per frame: velocity gradient G, fitted velocity field, |G|
+        # per frame: fitted velocity field, |G|
         moves = {"fixed": (jnp.zeros_like(u), 0.0),
                  "rigid": (vc + b @ g_rig.T, jnp.linalg.norm(g_rig, 2)),
                  "affine": (vc + b @ g_aff.T, jnp.linalg.norm(g_aff, 2))}
-    best = -jnp.inf
+    out = []
     for name, f, c, sig in frames:
-        e = amax(jnp.linalg.norm(x - (x0 @ f.T + c), axis=-1))
+        e = jnp.linalg.norm(x - (x0 @ f.T + c), axis=-1)
+        spread = 0.0
         if velocity is not None:
             u_fit, gn = moves[name]
-            e = e * (1.0 + dt * gn) + 1.25 * dt * amax(jnp.linalg.norm(u - u_fit, axis=-1))
+            slip = jnp.linalg.norm(u - u_fit, axis=-1)
+            e = e * (1.0 + dt * gn) + 1.25 * dt * slip
+            spread = gn * nbrs.cutoff + 2.0 * jnp.max(jnp.where(active, slip, 0.0))
             if name == "rigid":
-                e = e + 0.5 * (gn * dt) ** 2 * rmax
+                e = e + 0.5 * (gn * dt) ** 2 * jnp.linalg.norm(b, axis=-1)
             if name == "affine":
                 sig = sig * jnp.maximum(1.0 - dt * gn, 0.0)
-        best = jnp.maximum(best, 0.5 * (sig * nbrs.cutoff - r_s) - e)
-    return best
+        out.append((jnp.where(active, e, 0.0), 0.5 * (sig * nbrs.cutoff - r_s), spread))
+    return out
+
+
+def mover_capacity(n):
+    """How many particles beyond their frame's tau ``_check`` verifies by a direct search before
+    it asks for a rebuild instead."""
+    return min(n, max(64, n // 16))
+
+
+def _check(nbrs: NeighborList, position, active, velocity=None, dt=0.0):
+    """True if no pair within r_search can be missing from the list at ``position`` nor, with
+    ``velocity``, after the next move to about position + dt velocity.
+
+    Pairs of particles within tau of their place in a fitted frame (``_frames``) cannot be
+    missing, so only the "movers" of the frame with the fewest are checked, directly: a mover i
+    misses a pair exactly when the cell grid finds more particles j close to it than its list
+    row holds, close meaning |x_i - x_j| < r_search, or after the move
+    |x^_i - x^_j| < r_search + 0.25 dt |u_i - u_j| (x^ = x + dt u; 25% spare for u*).  The grid
+    is built at the midpoint x + dt u / 2 with cells of side r_c, so it holds every such pair
+    while 0.75 dt |u_i - u_j| <= skin (|u_i - u_j| bounded by the frames' ``spread``).  More
+    movers than ``mover_capacity``, a faster move, or a bucket fuller than its capacity (the
+    search could be incomplete) count as invalid.  The jax_md backend has no grid: any mover
+    counts as invalid."""
+    x = jax.lax.stop_gradient(jnp.asarray(position))
+    active = jnp.asarray(active, bool)
+    n = x.shape[0]
+    r_s = nbrs.cutoff - nbrs.skin
+    u = None if velocity is None else jax.lax.stop_gradient(jnp.asarray(velocity))
+    best_mask, best_count, spread = None, None, jnp.inf
+    for e, tau, sp in _frames(nbrs, x, active, u, dt):
+        mask = active & (e > tau)
+        count = jnp.sum(mask)
+        spread = jnp.minimum(spread, sp)   # every frame's bound holds: take the tightest
+        if best_mask is None:
+            best_mask, best_count = mask, count
+        else:
+            better = count < best_count
+            best_mask = jnp.where(better, mask, best_mask)
+            best_count = jnp.where(better, count, best_count)
+    if nbrs.backend == "jax_md":
+        return best_count == 0
+    m_cap = mover_capacity(n)
+    if u is None:
+        u, dt = jnp.zeros_like(x), 0.0
+    step = dt * u
+    possible = (best_count <= m_cap) & (0.75 * dt * spread <= nbrs.skin)
+
+    def search():
+        q = jnp.nonzero(best_mask, size=m_cap, fill_value=0)[0]
+        grid = _grid(x + 0.5 * step, active, nbrs.cutoff, nbrs.table_size)
+        cand, real = _near(grid, active, q, nbrs.bucket_capacity, nbrs.table_size)
+        rows = nbrs.idx[q]
+        j = jnp.minimum(rows, n - 1)
+
+        def near(j, sh):  # close now or after the move; j (M, ...) with sh its broadcast shape
+            xi, xh, ui = x[q].reshape(sh), (x + step)[q].reshape(sh), u[q].reshape(sh)
+            du = jnp.sqrt(_dist2(u, j, ui))
+            r_move = r_s + 0.25 * dt * du
+            return ((_dist2(x, j, xi) < r_s * r_s)
+                    | (_dist2(x + step, j, xh) < r_move * r_move))
+
+        d = x.shape[1]
+        found = jnp.sum(real & near(cand, (m_cap, 1, 1, d)), axis=(1, 2))
+        listed = jnp.sum((rows < n) & active[j] & near(j, (m_cap, 1, d)), axis=1)
+        real_q = jnp.arange(m_cap) < best_count
+        complete = jnp.max(grid[3]) <= nbrs.bucket_capacity
+        return complete & jnp.all(jnp.where(real_q, found <= listed, True))
+
+    return jax.lax.cond(best_count == 0, lambda: jnp.asarray(True),
+                        lambda: jax.lax.cond(possible, search, lambda: jnp.asarray(False)))
 
 
 def update(nbrs: NeighborList, position, active, force=False, velocity=None,
            dt=0.0) -> NeighborList:
-    """Rebuild if the slack (``_slack``: what is left of the skin after the displacement since
-    the last rebuild and, with ``velocity`` and ``dt``, the next move) is negative, or if
-    ``force``."""
-    need = (_slack(nbrs, position, active, velocity, dt) < 0.0) | force
+    """Rebuild if the list may miss a pair within r_search now or, with ``velocity`` and
+    ``dt``, after the next move (``_check``), or if ``force``."""
+    need = ~_check(nbrs, position, active, velocity, dt) | force
     return jax.lax.cond(need, lambda: _rebuild(nbrs, position, active), lambda: nbrs)
 
 
 def still_valid(nbrs: NeighborList, position, active):
-    """True while no pair within r_search can be missing from the list (``_slack`` >= 0) and no
-    rebuild overflowed."""
-    return (_slack(nbrs, position, active) >= 0.0) & ~nbrs.overflow
+    """True while no pair within r_search is missing from the list (``_check``) and no rebuild
+    overflowed."""
+    return _check(nbrs, position, active) & ~nbrs.overflow
 
 
 def allocate(position, active, r_search, skin, capacity_factor=1.5, backend="hash",
@@ -326,15 +417,23 @@ def _allocate_jax_md(position, active, r_search, skin, capacity_factor, min_capa
         factor=factor)
 
 
-def grow(nbrs: NeighborList, position, active, factor=1.5) -> NeighborList:
-    """Re-allocate after an overflow with capacities at least ``factor`` times the old ones."""
+def grow(nbrs: NeighborList, position, active, factor=1.5, tight=None) -> NeighborList:
+    """Re-allocate after an overflow: each capacity that overflowed at least ``factor`` times
+    the largest count seen, the others as measured at ``position`` (with the usual spare room)
+    or kept.  The list's own capacities overflowed if its rebuilds saw more than they hold;
+    ``tight`` says whether the per-step compacted list (``operators.compact``) overflowed
+    (None: not known, so every capacity grows)."""
     if nbrs.backend == "jax_md":  # jax-md sizes its cell and neighbour buffers by one multiplier
         return _allocate_jax_md(position, active, nbrs.cutoff - nbrs.skin, nbrs.skin,
                                 nbrs.factor * factor, (0, 0, math.ceil(nbrs.tight_capacity * factor)))
-    need_c = max(int(nbrs.max_count), nbrs.capacity)
-    need_b = max(int(nbrs.max_bucket), nbrs.bucket_capacity)
+    seen_c, seen_b = int(nbrs.max_count), int(nbrs.max_bucket)
+    over_c, over_b = seen_c > nbrs.capacity, seen_b > nbrs.bucket_capacity
+    if tight is None or not (over_c or over_b or tight):
+        over_c = over_b = tight = True
     return allocate(position, active, nbrs.cutoff - nbrs.skin, nbrs.skin, backend=nbrs.backend,
-                    min_capacity=(math.ceil(need_c * factor), math.ceil(need_b * factor),
-                                  math.ceil(nbrs.tight_capacity * factor)))
-
-
+                    min_capacity=(math.ceil(max(seen_c, nbrs.capacity) * factor) if over_c
+                                  else nbrs.capacity,
+                                  math.ceil(max(seen_b, nbrs.bucket_capacity) * factor) if over_b
+                                  else nbrs.bucket_capacity,
+                                  math.ceil(nbrs.tight_capacity * factor) if tight
+                                  else nbrs.tight_capacity))

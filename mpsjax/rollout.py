@@ -148,7 +148,7 @@ def run_checked(fn, nbrs: neighbors.NeighborList, position, active, r_search, ca
     for _ in range(max_reallocations + 1):
         out, fin = fn(nbrs)
         if bool(fin.overflow):
-            nbrs = neighbors.grow(fin.nbrs, position, active)
+            nbrs = neighbors.grow(fin.nbrs, position, active, tight=not bool(fin.nbrs.overflow))
             continue
         if bool(fin.outside_skin):
             nbrs = neighbors.allocate(position, active, r_search, 1.5 * nbrs.skin, capacity_factor,

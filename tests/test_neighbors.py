@@ -54,20 +54,63 @@ def test_overflow_detected_and_grow_fixes_it(rng):
     _check(nb3, y, act)
 
 
+def _missing(nb, y, act=None):
+    """Brute force: does the list miss a pair closer than r_search at positions y?"""
+    y = np.asarray(y)
+    act = np.ones(len(y), bool) if act is None else np.asarray(act)
+    m = _brute(y, act, nb.cutoff - nb.skin)
+    idx = np.asarray(nb.idx)
+    return any(not set(np.nonzero(m[i])[0]) <= set(idx[i][idx[i] < len(y)]) for i in range(len(y)))
+
+
 def test_skin_rebuild_only_when_needed():
     x = lattice(8, 2, 0.1)
     act = jnp.ones(len(x), bool)
-    nb = neighbors.allocate(x, act, 0.21, 0.1)
+    nb = neighbors.allocate(x, act, 0.21, 0.1)             # r_c = 0.31
     small = jnp.asarray(x) + 0.01 * jnp.asarray(np.sin(np.arange(x.size)).reshape(x.shape))
     assert int(neighbors.update(nb, small, act).rebuilds) == int(nb.rebuilds)
-    # a non-rigid move beyond skin/2 (one particle pushed 0.06 into its neighbours)
-    big = jnp.asarray(x).at[27].add(jnp.asarray([0.06, 0.0]))
+    # one particle pushed 0.06 into its neighbours: beyond skin/2, so it is searched directly,
+    # but nothing that was beyond r_c comes within r_search: the list is kept
+    moved = jnp.asarray(x).at[27].add(jnp.asarray([0.06, 0.0]))
+    assert not _missing(nb, moved) and bool(neighbors.still_valid(nb, moved, act))
+    assert int(neighbors.update(nb, moved, act).rebuilds) == int(nb.rebuilds)
+    # pushed 0.2: the particle 0.4 away (not listed) is now 0.2 < r_search away
+    big = jnp.asarray(x).at[27].add(jnp.asarray([0.2, 0.0]))
+    assert _missing(nb, big) and not bool(neighbors.still_valid(nb, big, act))
     assert int(neighbors.update(nb, big, act).rebuilds) == int(nb.rebuilds) + 1
-    assert not bool(neighbors.still_valid(nb, big, act))
-    # room for the next move: a velocity that would carry particle 27 past skin/2 in dt
+    # room for the next move: a velocity that would carry particle 27 to a pair it misses
     u = jnp.zeros_like(small).at[27].set(jnp.asarray([1.0, 0.0]))
-    assert int(neighbors.update(nb, small, act, velocity=u, dt=0.05).rebuilds) == int(nb.rebuilds) + 1
-    assert int(neighbors.update(nb, small, act, velocity=u, dt=0.01).rebuilds) == int(nb.rebuilds)
+    assert int(neighbors.update(nb, small, act, velocity=u, dt=0.05).rebuilds) == int(nb.rebuilds)
+    assert int(neighbors.update(nb, small, act, velocity=u, dt=0.09).rebuilds) == int(nb.rebuilds) + 1
+    assert _missing(nb, small + 0.2 * u)
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_check_agrees_with_brute_force(rng, d):
+    """Random non-rigid displacements of growing size: the list is reported valid exactly when
+    brute force finds no pair within r_search missing from it (while the particles beyond
+    skin/2 are few enough to be searched directly), and never valid when one is missing."""
+    n_side = 12 if d == 2 else 6
+    x = lattice(n_side, d, 0.1) + rng.normal(scale=0.01, size=(n_side**d, d))
+    act = np.ones(len(x), bool)
+    act[::17] = False
+    nb = neighbors.allocate(x, act, 0.21, 0.1)
+    cap = neighbors.mover_capacity(len(x))
+    check = jax.jit(lambda nb, y: neighbors.still_valid(nb, y, jnp.asarray(act)))
+    seen = {True: 0, False: 0}
+    for trial in range(40):
+        y = x.copy()
+        k = rng.integers(1, 12)
+        who = rng.choice(len(x), size=k, replace=False)
+        y[who] += rng.normal(size=(k, d)) * rng.uniform(0.02, 0.15)
+        miss = _missing(nb, y, act)
+        ok = bool(check(nb, jnp.asarray(y)))
+        assert not (ok and miss), trial
+        movers = np.sum(act & (np.linalg.norm(y - x, axis=1) > 0.05))
+        if movers <= cap:
+            assert ok == (not miss), trial
+            seen[ok] += 1
+    assert seen[True] >= 5 and seen[False] >= 5, seen
 
 
 @pytest.mark.parametrize("d", [2, 3])
@@ -97,7 +140,10 @@ def test_rigid_motion_keeps_the_list_valid(rng, d):
                                                 + [[0] * d] * (d - 2)).T * 10.0)
     assert int(neighbors.update(nb, jnp.asarray(y), act, velocity=u, dt=1e-3).rebuilds) == int(nb.rebuilds)
     z = y + 2.2 * wobble                                         # non-rigid part ~0.1 > skin/2
-    assert not bool(neighbors.still_valid(nb, z, act))
+    assert bool(neighbors.still_valid(nb, z, act)) == (not _missing(nb, z))
+    z = y.copy()
+    z[0] = y[1] + 0.3 * (y[1] - y[0])   # pushed through its neighbour, next to unlisted ones
+    assert _missing(nb, z) and not bool(neighbors.still_valid(nb, z, act))
     assert int(neighbors.update(nb, jnp.asarray(z), act).rebuilds) == int(nb.rebuilds) + 1
 
 
@@ -142,6 +188,6 @@ def test_affine_stretch_keeps_the_list_valid_while_sigma_min_allows(rng):
     idx = np.asarray(nb2.idx)
     for i in range(len(y)):
         assert set(np.nonzero(m[i])[0]) <= set(idx[i][idx[i] < len(y)]), i
-    z = x @ np.diag([1.6, 1 / 1.6]).T                      # sigma_min 0.62: 0.62 r_c < 0.21
-    assert not bool(neighbors.still_valid(nb, z, act))
+    z = x @ np.diag([2.0, 1 / 2.0]).T                      # rows 4 apart (0.4) now 0.2 apart
+    assert _missing(nb, z) and not bool(neighbors.still_valid(nb, z, act))
     assert int(neighbors.update(nb, jnp.asarray(z), act).rebuilds) == int(nb.rebuilds) + 1
