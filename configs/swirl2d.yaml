@@ -11,8 +11,7 @@ anticlustering:
   alpha: 3.0
   beta: 2.0
   sound_speed: 70.7                   # 10 x the corner speed omega L / sqrt(2)
-pressure:
-  tolerance: 1.0e-8
+pressure:                             # tolerance: the precision's default (1e-8; float32 1e-5)
   surface_threshold: 0.93             # 0.97 sheds surface rows with the OK kernel (docs/method_notes.md)
 geometry:
   length: 1.0

@@ -38,7 +38,7 @@ DEFAULTS = {
         "chunk": 50,                 # steps per jitted lax.scan chunk
     },
     "pressure": {
-        "tolerance": 1e-8,           # CG: ||r|| <= tolerance ||b||
+        "tolerance": None,           # CG: ||b - A p|| <= tolerance ||b||; None = 1e-8 (float64), 1e-5 (float32)
         "max_iterations": 2000,
         "surface_threshold": 0.97,   # beta_fs: free surface where n* < beta_fs n0
         "ecs_gamma": 0.97,           # gamma of eq. 11
@@ -205,6 +205,13 @@ def load_config(path=None, overrides=(), data=None) -> dict:
     return cfg
 
 
+# float32 CG stalls at a true relative residual of ~eps cond(A): 1e-6 (swirl3d, 21^3), 3e-6
+# (dam break), 1e-5 (60 x 60 patch), 3e-5 (100 x 100) (pressure._pcg, tests/test_pressure.py);
+# below FLOAT32_TOLERANCE_MIN it cannot converge at all (float32 eps = 1.2e-7)
+TOLERANCE = {"float64": 1e-8, "float32": 1e-5}
+FLOAT32_TOLERANCE_MIN = 1e-6
+
+
 def _num(cfg, key, lo=None, hi=None, lo_open=False, hi_open=False, allow_none=False, integer=False):
     sec, _, k = key.rpartition(".")
     node = cfg
@@ -251,7 +258,14 @@ def validate(cfg: dict) -> None:
     _num(cfg, "time.dt_min", 0, lo_open=True)
     _num(cfg, "time.viscous_number", 0, lo_open=True)
     _num(cfg, "time.chunk", 1, integer=True)
+    if cfg["pressure"]["tolerance"] is None:   # the precision's default
+        cfg["pressure"]["tolerance"] = TOLERANCE[cfg["precision"]]
     _num(cfg, "pressure.tolerance", 0, 1, lo_open=True, hi_open=True)
+    if cfg["precision"] == "float32" and cfg["pressure"]["tolerance"] < FLOAT32_TOLERANCE_MIN:
+        raise ConfigError(
+            f"pressure.tolerance: {cfg['pressure']['tolerance']!r} is out of reach in float32 (its "
+            "CG stalls at a relative residual of ~1e-6 to 1e-4, growing with the resolution); use "
+            f">= {FLOAT32_TOLERANCE_MIN:g} (default 1e-5) or precision: float64")
     _num(cfg, "pressure.max_iterations", 1, integer=True)
     _num(cfg, "pressure.surface_threshold", 0, 1, lo_open=True, hi_open=True)
     _num(cfg, "pressure.ecs_gamma", 0, 1, lo_open=True)

@@ -48,14 +48,17 @@ class SolveInfo:
     converged: jax.Array
 
 
-def _pcg(matvec, b, x0, precond, tol, maxiter):
+def _pcg(matvec, b, x0, precond, tol, maxiter, restarts=3):
     """Preconditioned conjugate gradients (``precond``: r -> M^-1 r, symmetric positive
-    definite); stops at ||r|| <= tol ||b|| or on breakdown."""
+    definite); stops at ||b - A x|| <= tol ||b|| or on breakdown.
+
+    CG updates its residual by a recurrence, which in float32 drifts below the true one (on
+    the swirl and dam-break PPEs it reaches 1e-8 while ||b - A x|| / ||b|| stays at 4e-6 to
+    2e-5).  So the stop is judged on the true residual, recomputed when the recurrence says
+    converged, and CG restarts from there (residual replacement) up to ``restarts`` times while
+    iterations remain.  The reported residual is the true one."""
     bnorm = jnp.sqrt(jnp.vdot(b, b))
     thresh = tol * bnorm
-    r = b - matvec(x0)
-    z = precond(r)
-    rz = jnp.vdot(r, z)
 
     def cond(c):
         x, r, z, p, rz, k, bad = c
@@ -74,8 +77,19 @@ def _pcg(matvec, b, x0, precond, tol, maxiter):
         beta = rz_new / jnp.where(rz == 0, 1.0, rz)
         return x, r, z, z + beta * p, rz_new, k + 1, bad
 
-    x, r, *_rest, k, bad = jax.lax.while_loop(
-        cond, body, (x0, r, z, z, rz, jnp.asarray(0, jnp.int32), jnp.asarray(False)))
+    def outer_cond(c):
+        x, r, k, bad, m = c
+        return (jnp.sqrt(jnp.vdot(r, r)) > thresh) & (k < maxiter) & ~bad & (m <= restarts)
+
+    def outer_body(c):
+        x, r, k, bad, m = c
+        z = precond(r)
+        x, *_rest, k, bad = jax.lax.while_loop(cond, body, (x, r, z, z, jnp.vdot(r, z), k, bad))
+        return x, b - matvec(x), k, bad, m + 1
+
+    x, r, k, bad, _ = jax.lax.while_loop(
+        outer_cond, outer_body,
+        (x0, b - matvec(x0), jnp.asarray(0, jnp.int32), jnp.asarray(False), jnp.asarray(0)))
     rnorm = jnp.sqrt(jnp.vdot(r, r))
     res = jnp.where(bnorm > 0, rnorm / jnp.where(bnorm > 0, bnorm, 1.0), 0.0)
     return x, SolveInfo(iterations=k, residual=res, converged=(rnorm <= thresh) & ~bad)
@@ -88,10 +102,14 @@ def make_operator(a, j, unknown):
     neighbour indices.  Symmetric whenever a is (a depends on |r_ij| only)."""
     diag = jnp.sum(a, axis=1)
     aj = jnp.where(unknown[j], a, 0.0)
+    d_known = diag - jnp.sum(aj, axis=1)     # couplings to Dirichlet (free-surface) neighbours
 
     def matvec(x):
-        off = jnp.sum(aj * x[j], axis=1)  # scalar gather
-        return jnp.where(unknown, diag * x - off, x)
+        # in differences, sum_j a_ij (x_i - x_j): for a smooth x these are small and nearly
+        # exact, where diag x_i - sum_j a_ij x_j cancels large terms (in float32 that capped the
+        # reachable residual at ~eps cond(A), 2e-5 on a 60 x 60 patch)
+        off = jnp.sum(aj * (x[:, None] - x[j]), axis=1)  # scalar gather
+        return jnp.where(unknown, off + d_known * x, x)
 
     minv = jnp.where(unknown & (diag > 0), 1.0 / jnp.where(diag > 0, diag, 1.0), 1.0)
     return matvec, minv

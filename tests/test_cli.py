@@ -50,6 +50,7 @@ def test_diverged_run_exits_nonzero_with_reason(tmp_path):
     (["--set", "precision=float16"], "precision"),
     (["--set", "anticlustering.alpah=1"], "anticlustering.alpah"),
     (["--set", "pressure.tolerance=abc"], "pressure.tolerance"),
+    (["--set", "precision=float32", "--set", "pressure.tolerance=1e-8"], "pressure.tolerance"),
     (["--set", "time.t_end=0"], "time.t_end"),
     (["--set", "effects=[walls]"], "effects"),
     (["--set", "gravity=[0, 0, -9.8]"], "gravity"),
@@ -114,3 +115,13 @@ def test_bad_yaml_and_scene_geometry(tmp_path):
     (tmp_path / "b.yaml").write_text("scene: swirl2d\nparticles: 3\n")
     r = _mpsjax("check", str(tmp_path / "b.yaml"))
     assert r.returncode == 2 and "particles" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_pressure_tolerance_default_follows_the_precision():
+    """float32 CG cannot reach float64's 1e-8 (pressure._pcg judges the true residual), so the
+    default is 1e-5 there; an explicit tolerance is kept."""
+    import mpsjax
+    tol = lambda *ov: mpsjax.load_config("configs/swirl3d.yaml", list(ov))["pressure"]["tolerance"]
+    assert tol() == 1e-8 and tol("precision=float32") == 1e-5
+    assert tol("precision=float32", "pressure.tolerance=1e-4") == 1e-4
+    assert tol("pressure.tolerance=1e-10") == 1e-10

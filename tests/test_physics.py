@@ -59,6 +59,18 @@ def test_swirl3d_case4_completes():
     assert float(r.state.time) == pytest.approx(0.5)
 
 
+@heavy
+def test_swirl3d_case4_float32_at_courant_0_1_completes():
+    """float32 (GPU users): Case 4 at Courant 0.2 blows up at 0.18 s, where float64 only shows
+    a burst (max speed 13 m/s; docs/paper_reproduction.md); at Courant 0.1 it runs to 0.5 s,
+    every solve reaching the float32 default tolerance (1e-5 true residual)."""
+    b, r = run("swirl3d", "precision=float32", "time.courant=0.1")
+    assert r.status == "completed", r.reason
+    assert r.state.position.dtype == np.float32
+    assert float(np.max(r.rows["cg_residual"])) <= 1e-5
+    assert float(np.max(r.rows["u_max"])) < 3 * 7.071     # corner speed omega L / sqrt(2)
+
+
 # bounds: |p| below 5x the scene's pressure scale (extrude: rho U L / dt_max = 2e4 Pa;
 # swirl: rho omega^2 L^2 = 1e5 Pa; dam break: rho g H = 3.9e3 Pa, impacts reach ~10x), and the
 # centre particle's n/n0 within [0.7, 1.5]

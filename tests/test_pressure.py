@@ -56,6 +56,24 @@ def test_unconverged_solve_is_reported(rng):
     assert float(info.residual) > 1e-12
 
 
+def test_float32_reports_the_true_residual(rng):
+    """CG's recurrence residual drifts below the true one in float32; the solve must judge and
+    report ||b - A x|| / ||b|| itself: a tolerance float32 cannot reach is reported as not
+    converged (with the true residual), a reachable one converges to it."""
+    a, p, unknown, rhs = _system(rng, n=30)
+    A = _dense(a, p, unknown)
+    b64 = np.asarray(rhs)
+    a32, rhs32 = a.astype(jnp.float32), rhs.astype(jnp.float32)
+    for tol, reachable in ((1e-9, False), (1e-5, True)):
+        x, info = pressure.solve(a32, p.j, unknown, rhs32, jnp.zeros_like(rhs32), tol, 2000)
+        assert x.dtype == jnp.float32
+        true = np.linalg.norm(b64 - A @ np.asarray(x, np.float64)) / np.linalg.norm(b64)
+        assert bool(info.converged) == reachable, (tol, true, float(info.residual))
+        assert float(info.residual) == pytest.approx(true, rel=0.2, abs=2e-7)
+        if reachable:
+            assert true <= 1.2 * tol
+
+
 def test_indefinite_operator_is_reported_not_converged(rng):
     a, p, unknown, rhs = _system(rng)
     x, info = pressure.solve(-a, p.j, unknown, rhs, jnp.zeros_like(rhs), 1e-10, 500)
@@ -89,7 +107,8 @@ def test_sources_signs(d):
     assert float(pressure.source_ecs(0.0, 0.1, 2.1, 2.0, 2.0, 2.0, 0.97, 1e-3)) > 0
 
 
-@pytest.mark.parametrize("dtype,tol", [(jnp.float64, 1e-10), (jnp.float32, 1e-5)])
+# float32: 1e-4, since its reachable residual on this 60 x 60 patch is ~1e-5 (eps cond(A))
+@pytest.mark.parametrize("dtype,tol", [(jnp.float64, 1e-10), (jnp.float32, 1e-4)])
 def test_two_level_preconditioner_same_solution_fewer_iterations(rng, dtype, tol):
     """The aggregation preconditioner is SPD (P^T A P assembled exactly), so PCG reaches the
     Jacobi-PCG solution; on a 60x60 patch with a smooth source Jacobi needs ~130 iterations
