@@ -38,7 +38,7 @@ DEFAULTS = {
         "chunk": 50,                 # steps per jitted lax.scan chunk
     },
     "pressure": {
-        "tolerance": None,           # CG: ||b - A p|| <= tolerance ||b||; None = 1e-8 (float64), 1e-5 (float32)
+        "tolerance": None,           # CG: true ||b - A p|| <= tol ||b||; None: 1e-8, float32 1e-5
         "max_iterations": 2000,
         "surface_threshold": 0.97,   # beta_fs: free surface where n* < beta_fs n0
         "ecs_gamma": 0.97,           # gamma of eq. 11

@@ -105,10 +105,11 @@ def _grid(position, active, cutoff, table_size):
 
 
 def _near(grid, active, query, bucket_capacity, table_size):
-    """Candidates (M, 3^d, B) of the particles ``query`` (M,) from the 3^d grid cells around
-    each (``None``: every particle), and the mask of the real ones: a hash collision's candidates are removed by comparing
-    cell coordinates, self and inactive slots are excluded.  Every particle within the cell side
-    of a query particle is among them while no bucket holds more than ``bucket_capacity``."""
+    """Candidates (M, 3^d, B) of the particles ``query`` (M,; ``None``: every particle) from
+    the 3^d grid cells around each, and the mask of the real ones: a hash collision's
+    candidates are removed by comparing cell coordinates, self and inactive slots are excluded.
+    Every particle within the cell side of a query particle is among them while no bucket holds
+    more than ``bucket_capacity``."""
     cells, order, start, count = grid
     n, d = cells.shape
     if query is None:  # every particle (a rebuild): no gathers
@@ -116,7 +117,7 @@ def _near(grid, active, query, bucket_capacity, table_size):
     else:
         qcells, qactive = cells[query], active[query]
     offsets = jnp.asarray(list(itertools.product((-1, 0, 1), repeat=d)), jnp.int32)  # (3^d, d)
-    ncell = qcells[:, None, :] + offsets[None, :, :]                            # (M, 3^d, d)
+    ncell = qcells[:, None, :] + offsets[None, :, :]                                  # (M, 3^d, d)
     hb = _hash(ncell, table_size)                                                     # (M, 3^d)
     slot = jnp.arange(bucket_capacity, dtype=jnp.int32)
     pos_in_sorted = start[hb][..., None] + slot                                       # (M, 3^d, B)
