@@ -293,24 +293,26 @@ def _check(nbrs: NeighborList, position, active, velocity=None, dt=0.0):
     if nbrs.backend == "jax_md":
         return best_count == 0
     m_cap = mover_capacity(n)
-    if u is None:
-        u, dt = jnp.zeros_like(x), 0.0
-    step = dt * u
-    possible = (best_count <= m_cap) & (0.75 * dt * spread <= nbrs.skin)
+    moving = u is not None
+    if moving:
+        x_hat = x + dt * u
+        possible = (best_count <= m_cap) & (0.75 * dt * spread <= nbrs.skin)
+    else:   # the exact check: no move, the grid at x itself
+        x_hat, possible = x, best_count <= m_cap
 
     def search():
         q = jnp.nonzero(best_mask, size=m_cap, fill_value=0)[0]
-        grid = _grid(x + 0.5 * step, active, nbrs.cutoff, nbrs.table_size)
+        grid = _grid(0.5 * (x + x_hat), active, nbrs.cutoff, nbrs.table_size)
         cand, real = _near(grid, active, q, nbrs.bucket_capacity, nbrs.table_size)
         rows = nbrs.idx[q]
         j = jnp.minimum(rows, n - 1)
 
         def near(j, sh):  # close now or after the move; j (M, ...) with sh its broadcast shape
-            xi, xh, ui = x[q].reshape(sh), (x + step)[q].reshape(sh), u[q].reshape(sh)
-            du = jnp.sqrt(_dist2(u, j, ui))
-            r_move = r_s + 0.25 * dt * du
-            return ((_dist2(x, j, xi) < r_s * r_s)
-                    | (_dist2(x + step, j, xh) < r_move * r_move))
+            close = _dist2(x, j, x[q].reshape(sh)) < r_s * r_s
+            if not moving:
+                return close
+            r_move = r_s + 0.25 * dt * jnp.sqrt(_dist2(u, j, u[q].reshape(sh)))
+            return close | (_dist2(x_hat, j, x_hat[q].reshape(sh)) < r_move * r_move)
 
         d = x.shape[1]
         found = jnp.sum(real & near(cand, (m_cap, 1, 1, d)), axis=(1, 2))
@@ -319,8 +321,8 @@ def _check(nbrs: NeighborList, position, active, velocity=None, dt=0.0):
         complete = jnp.max(grid[3]) <= nbrs.bucket_capacity
         return complete & jnp.all(jnp.where(real_q, found <= listed, True))
 
-    return jax.lax.cond(best_count == 0, lambda: jnp.asarray(True),
-                        lambda: jax.lax.cond(possible, search, lambda: jnp.asarray(False)))
+    # no movers: valid; movers beyond what can be searched: invalid
+    return jax.lax.cond((best_count > 0) & possible, search, lambda: best_count == 0)
 
 
 def update(nbrs: NeighborList, position, active, force=False, velocity=None,
