@@ -84,13 +84,16 @@ def build(cfg: dict) -> Built:
         gc_det_min=pr["gc_det_min"], cg_tolerance=pr["tolerance"],
         cg_max_iterations=int(pr["max_iterations"]),
         ac_distance_ratio=cfg["anticlustering"]["distance_ratio"], courant=tm["courant"],
-        dt_min=tm["dt_min"], dt_max=dt_max, viscous_number=tm["viscous_number"])
+        dt_min=tm["dt_min"], dt_max=dt_max, viscous_number=tm["viscous_number"],
+        surface_detection=pr["surface_detection"], surface_width=float(pr["surface_width"]),
+        surface_asymmetry=pr["asymmetry_threshold"], density_relaxation=pr["density_relaxation"], shifting_max=cfg["shifting"]["max_shift"])
     gravity = scene.setting(cfg, "gravity")
     cs = cfg["anticlustering"]["sound_speed"]
     cs = 10.0 * data.velocity_scale if cs is None else cs
     params = make_params(cfg["fluid"]["density"], cfg["fluid"]["viscosity"], gravity,
                          cfg["anticlustering"]["alpha"], cfg["anticlustering"]["beta"], cs, dtype,
-                         surface_tension=cfg["fluid"]["surface_tension"])
+                         surface_tension=cfg["fluid"]["surface_tension"],
+                         shifting=cfg["shifting"]["coefficient"])
     state = make_state(data.position, data.velocity, data.kind, dtype,
                        active=(data.extra or {}).get("active"))   # inflow: inactive slots
     # initial number density (n^k of the first step, and (n_i)_s of eq. 11)

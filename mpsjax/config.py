@@ -40,7 +40,12 @@ DEFAULTS = {
     "pressure": {
         "tolerance": None,           # CG: true ||b - A p|| <= tol ||b||; None: 1e-8, float32 1e-5
         "max_iterations": 2000,
-        "surface_threshold": 0.97,   # beta_fs: free surface where n* < beta_fs n0
+        "surface_threshold": None,   # beta_fs: free surface where n* < beta_fs n0; None: 0.97
+                                     # (number_density), 0.8 (asymmetry) (mpsjax/surface.py)
+        "surface_detection": "number_density",  # number_density (the paper) | asymmetry
+        "surface_width": 0.0,        # band of the smooth Dirichlet condition; 0 = hard switch
+        "asymmetry_threshold": 0.2,
+        "density_relaxation": 0.0,   # gamma: source += gamma (n* - n0)/(n0 dt) (Tanaka & Masunaga 2010)  # asymmetry: surface where |sum w r_ij|/(l0 n_i) > this
         "ecs_gamma": 0.97,           # gamma of eq. 11
         "gc_det_min": 0.3,           # GC falls back to eq. 4 where det(d M_i) < this
         "normalisation": "lattice",  # lattice | paper (docs/method_notes.md)
@@ -52,6 +57,10 @@ DEFAULTS = {
         "beta": 2.0,
         "sound_speed": None,         # c_s [m/s]; None = 10 x the scene's velocity scale
         "distance_ratio": 0.99,      # the 0.99 l0 switch of eq. 18
+    },
+    "shifting": {                    # effect 'shifting' (mpsjax/shifting.py, Lind et al. 2012)
+        "coefficient": 2.0,          # A of D = A l0 |u| dt
+        "max_shift": 0.2,            # |dr| < max_shift l0 per step (smooth limit)
     },
     "neighbors": {"backend": "hash", "skin": 0.5, "capacity_factor": 1.5},  # skin in l0
     "divergence": {
@@ -267,7 +276,7 @@ def validate(cfg: dict) -> None:
             "CG stalls at a relative residual of ~1e-6 to 1e-4, growing with the resolution); use "
             f">= {FLOAT32_TOLERANCE_MIN:g} (default 1e-5) or precision: float64")
     _num(cfg, "pressure.max_iterations", 1, integer=True)
-    _num(cfg, "pressure.surface_threshold", 0, 1, lo_open=True, hi_open=True)
+    _surface_section(cfg)
     _num(cfg, "pressure.ecs_gamma", 0, 1, lo_open=True)
     _num(cfg, "pressure.gc_det_min", 0)
     if cfg["pressure"]["normalisation"] not in ("lattice", "paper"):
@@ -303,12 +312,12 @@ def validate(cfg: dict) -> None:
     _num(cfg, "checkpoint.every_minutes", 0)
     _num(cfg, "checkpoint.keep", 1, integer=True)
     if cfg["effects"] is not None:
-        from .effects import BOUNDARY, EFFECTS, STRUCTURAL
+        from .effects import BOUNDARY, CORRECTIONS, EFFECTS, STRUCTURAL
         if not isinstance(cfg["effects"], list):
             raise ConfigError(f"effects: expected a list, got {cfg['effects']!r}")
         for e in cfg["effects"]:
-            if e not in EFFECTS and e not in STRUCTURAL and e not in BOUNDARY:
-                known = list(EFFECTS) + list(STRUCTURAL) + list(BOUNDARY)
+            if e not in EFFECTS and e not in STRUCTURAL and e not in BOUNDARY and e not in CORRECTIONS:
+                known = list(EFFECTS) + list(CORRECTIONS) + list(STRUCTURAL) + list(BOUNDARY)
                 raise ConfigError(f"effects: unknown effect {e!r}{_suggest(str(e), known)}")
     if cfg["gravity"] is not None:
         g = cfg["gravity"]
@@ -325,6 +334,28 @@ def validate(cfg: dict) -> None:
     dt_max = scene.setting(cfg, "time.dt_max")
     if dt_max is not None and cfg["time"]["dt_min"] >= dt_max:
         raise ConfigError(f"time.dt_min: {cfg['time']['dt_min']} must be below time.dt_max ({dt_max})")
+
+
+def _surface_section(cfg) -> None:
+    """pressure.surface_* and shifting: (mpsjax/surface.py, mpsjax/shifting.py)."""
+    from .surface import DEFAULT_THRESHOLD, DETECTIONS
+    pr = cfg["pressure"]
+    if pr["surface_detection"] not in DETECTIONS:
+        raise ConfigError(f"pressure.surface_detection: unknown criterion {pr['surface_detection']!r}"
+                          f" ({' | '.join(DETECTIONS)}){_suggest(str(pr['surface_detection']), DETECTIONS)}")
+    if pr["surface_threshold"] is None:
+        pr["surface_threshold"] = DEFAULT_THRESHOLD[pr["surface_detection"]]
+    _num(cfg, "pressure.surface_threshold", 0, 1, lo_open=True, hi_open=True)
+    _num(cfg, "pressure.surface_width", 0, 1)
+    _num(cfg, "pressure.density_relaxation", 0, 1)
+    _num(cfg, "pressure.asymmetry_threshold", 0, 1, lo_open=True, hi_open=True)
+    _num(cfg, "shifting.coefficient", 0, 100)
+    _num(cfg, "shifting.max_shift", 0, 1, lo_open=True)
+    if cfg["effects"] is not None and "shifting" not in cfg["effects"]:
+        for k, v in cfg["shifting"].items():
+            if v != DEFAULTS["shifting"][k]:
+                raise ConfigError(f"shifting.{k}: is set but 'shifting' is not in effects "
+                                  "(it would be ignored)")
 
 
 def _gas_section(cfg, scene) -> None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from . import operators as op
+from . import shifting
 
 
 def gravity(model, params, state, pairs, dt):
@@ -50,6 +51,11 @@ EFFECTS = {
     "gravity": gravity,
     "viscosity": viscosity,
     "anticlustering": anticlustering,
+}
+# Position corrections after the step: f(model, params, state at r^{n+1}, pairs at r*, surface
+# indicator, GC matrix or None, dt) -> (position, velocity)
+CORRECTIONS = {
+    "shifting": shifting.shift,
 }
 # Effects that change the geometry of the scene rather than add a force; declared by scenes,
 # realised by their builders (wall/dummy particles) -- listed so configs can name them.

@@ -37,6 +37,11 @@ class Model:
     preconditioner: str = "jacobi"  # PCG: jacobi | two_level (pressure.two_level)
     coarse_cell: float = 0.0        # two_level: aggregate cell size [m]
     coarse_size: int = 0            # two_level: number of aggregates (static; extra cells merge)
+    surface_detection: str = "number_density"   # mpsjax.surface.DETECTIONS
+    surface_width: float = 0.0      # band of the smooth Dirichlet condition (0: hard switch)
+    surface_asymmetry: float = 0.2  # a_th of the 'asymmetry' detection
+    density_relaxation: float = 0.0  # gamma of the mixed source (0: the scheme's source alone)
+    shifting_max: float = 0.2       # |dr| < shifting_max l0 (effect 'shifting')
 
     @property
     def kernel(self) -> kernels.Kernel:
@@ -52,9 +57,10 @@ class Model:
 
 
 def make_params(density, viscosity, gravity, alpha, beta, sound_speed, dtype,
-                surface_tension=0.0):
+                surface_tension=0.0, shifting=0.0):
     """The continuous parameters of a run as a pytree of arrays (differentiable, vmappable);
-    ``surface_tension`` is sigma [N/m] of the 'surface_tension' effect."""
+    ``surface_tension`` is sigma [N/m] of the 'surface_tension' effect, ``shifting`` the
+    coefficient A of the 'shifting' effect."""
     return dict(
         density=jnp.asarray(density, dtype),
         viscosity=jnp.asarray(viscosity, dtype),
@@ -63,4 +69,5 @@ def make_params(density, viscosity, gravity, alpha, beta, sound_speed, dtype,
         beta=jnp.asarray(beta, dtype),
         sound_speed=jnp.asarray(sound_speed, dtype),
         surface_tension=jnp.asarray(surface_tension, dtype),
+        shifting=jnp.asarray(shifting, dtype),
     )

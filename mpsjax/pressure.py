@@ -95,14 +95,19 @@ def _pcg(matvec, b, x0, precond, tol, maxiter, restarts=3):
     return x, SolveInfo(iterations=k, residual=res, converged=(rnorm <= thresh) & ~bad)
 
 
-def make_operator(a, j, unknown):
-    """Matrix-free PPE operator A p = -<lap p> on unknown rows, identity elsewhere.
+def make_operator(a, j, unknown, penalty=None):
+    """Matrix-free PPE operator A p = -<lap p> (+ diag(penalty) p) on unknown rows, identity
+    elsewhere.
 
     a: (N, K) Laplacian pair coefficients, already masked to pressure-carrying pairs; j: (N, K)
-    neighbour indices.  Symmetric whenever a is (a depends on |r_ij| only)."""
+    neighbour indices.  Symmetric whenever a is (a depends on |r_ij| only); a penalty >= 0 keeps
+    it positive definite."""
     diag = jnp.sum(a, axis=1)
     aj = jnp.where(unknown[j], a, 0.0)
     d_known = diag - jnp.sum(aj, axis=1)     # couplings to Dirichlet (free-surface) neighbours
+    if penalty is not None:
+        d_known = d_known + penalty
+        diag = diag + penalty
 
     def matvec(x):
         # in differences, sum_j a_ij (x_i - x_j): for a smooth x these are small and nearly
@@ -151,15 +156,15 @@ def aggregates(position, mask, h, size):
     return jnp.where(mask, jnp.minimum(ids, size - 1), size)
 
 
-def two_level(a, j, unknown, ids, size):
+def two_level(a, j, unknown, ids, size, penalty=None):
     """Additive two-level preconditioner M^-1 = D^-1 + P A_c^-1 P^T for the PPE operator of
     ``make_operator`` (Nicolaides 1987 / aggregation AMG): P is piecewise constant over the
     aggregates ``ids`` of the unknown rows, A_c = P^T A P is assembled by scattering the pair
     coefficients and factored by Cholesky.  Symmetric positive definite, so PCG stays exact; it
     removes the slow, smooth error modes that make Jacobi-PCG's iteration count grow with the
     domain size.  Falls back to Jacobi if the factorisation is not finite."""
-    _, minv = make_operator(a, j, unknown)
-    diag = jnp.sum(a, axis=1)
+    _, minv = make_operator(a, j, unknown, penalty)
+    diag = jnp.sum(a, axis=1) + (0.0 if penalty is None else penalty)
     gi = jnp.where(unknown, ids, size)
     off = jnp.where(unknown[j] & unknown[:, None], a, 0.0)
     ac = jnp.zeros((size + 1, size + 1), a.dtype)
@@ -180,26 +185,41 @@ def two_level(a, j, unknown, ids, size):
     return precond
 
 
-def solve(a, j, unknown, rhs, x0, tol, maxiter, coarse=None, known=None):
+def surface_penalty(a, s, eps=1e-6):
+    """Diagonal penalty of the smooth free-surface condition (docs/method_notes.md):
+    kappa_i = a_ii s_i / (1 - s_i + eps), a_ii = sum_j a_ij.  Solving (A + diag kappa) p =
+    (1 - s) b + kappa p_s gives the interior equation at s = 0 and p_i -> p_s (to a relative
+    eps) at s = 1, continuously in s; A + diag kappa stays SPD, so CG applies."""
+    return jnp.sum(a, axis=1) * s / (1.0 - s + eps)
+
+
+def solve(a, j, unknown, rhs, x0, tol, maxiter, coarse=None, known=None, penalty=None):
     """Solve A p = rhs (rhs already zero off the unknown rows) by PCG; gradients by the implicit
     function theorem (custom_linear_solve: the backward pass is one more CG solve).
 
     ``coarse``: None (Jacobi) or (aggregate ids, number of aggregates) for ``two_level``.
     ``known``: None (p = 0 off the unknown rows) or the non-zero Dirichlet values there: the
     operator stays the symmetric one of ``make_operator`` and the known values move to the rhs,
-    -<lap p>_i = rhs_i  =>  sum_j a_ij (p_i - p_j) = rhs_i + sum_{j known} a_ij p_j."""
+    -<lap p>_i = rhs_i  =>  sum_j a_ij (p_i - p_j) = rhs_i + sum_{j known} a_ij p_j.
+    ``penalty``: None, or the diagonal kappa of ``surface_penalty`` (the smooth surface: every
+    pressure-carrying particle is unknown; ``known`` then enters as kappa p_s on the rhs)."""
+    if penalty is not None:
+        if known is not None:
+            rhs = rhs + jnp.where(unknown, penalty * known, 0.0)
+        known = None
     if known is not None:
         known = jnp.where(unknown, 0.0, known)
         rhs = rhs + jnp.where(unknown, jnp.sum(a * known[j], axis=1), 0.0)
-    matvec, minv = make_operator(a, j, unknown)
+    matvec, minv = make_operator(a, j, unknown, penalty)
     x0 = jax.lax.stop_gradient(jnp.where(unknown, x0, 0.0))
     if coarse is None:
-        minv_c = jax.lax.stop_gradient(minv)
+        minv_c = jax.lax.stop_gradient(minv)   # the preconditioner is not differentiated
 
         def precond(r):
             return minv_c * r
     else:
-        precond = two_level(jax.lax.stop_gradient(a), j, unknown, coarse[0], coarse[1])
+        precond = two_level(jax.lax.stop_gradient(a), j, unknown, coarse[0], coarse[1],
+                            None if penalty is None else jax.lax.stop_gradient(penalty))
 
     def _solve(mv, b):
         x, info = _pcg(mv, b, x0, precond, tol, maxiter)

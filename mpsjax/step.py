@@ -17,7 +17,8 @@ from jax.ad_checkpoint import checkpoint_name
 
 from . import operators as op
 from . import pressure
-from .effects import EFFECTS
+from . import surface as fs
+from .effects import CORRECTIONS, EFFECTS
 from .model import Model
 from .state import B_INTERNAL, B_SURFACE, B_WALL, DUMMY, FLUID, State
 from .surface_tension import laplace_pressure
@@ -42,6 +43,8 @@ def make_step(model: Model):
         raise ValueError(f"model.effects {model.effects} disagree with scheme {scheme.name}: "
                          "'anticlustering' is listed exactly when the scheme has AC (api.build)")
     effect_fns = [EFFECTS[name] for name in model.effects if name in EFFECTS]
+    correction_fns = [CORRECTIONS[name] for name in model.effects if name in CORRECTIONS]
+    smooth = model.surface_width > 0
     needs_p0 = bool(effect_fns) or scheme.source == "ecs"   # pairs at r^n: forces, ECS terms
     lc_n = model.lc_n
     reference = "min" if scheme.gradient == "gm" else "self"
@@ -69,8 +72,12 @@ def make_step(model: Model):
                                cap, model.far)
         pm = p1.valid & carries_p[:, None] & carries_p[p1.j]
         n_star = op.number_density(p1, kernel, model.re_n)
-        surface = op.free_surface(n_star, lc_n.n0, model.surface_threshold) & carries_p
-        unknown = carries_p & ~surface
+        margin = fs.margin(model, p1, n_star, p1.valid)
+        surface = (margin > 0) & carries_p
+        s_ind = jnp.where(carries_p, fs.indicator(margin, model.surface_width), 0.0)
+        # smooth surface: every pressure carrier is unknown, its Dirichlet weight s_ind enters
+        # as a diagonal penalty (pressure.surface_penalty); hard: p = 0 rows removed
+        unknown = carries_p if smooth else carries_p & ~surface
         if scheme.source == "standard":
             src = pressure.source_standard(n_star, lc_n.n0, dt)
         else:
@@ -82,8 +89,14 @@ def make_step(model: Model):
                 dndt_k = op.dn_dt(u, p0, kernel, model.re_n)
                 src = pressure.source_ecs(dndt_star, dndt_k, n_k, state.n_init, lc_n.n0,
                                           lc_n.n0_div, model.ecs_gamma, dt)
+        if model.density_relaxation > 0:   # mixed source (Tanaka & Masunaga 2010, eq. 14)
+            src = src + model.density_relaxation * pressure.source_standard(n_star, lc_n.n0, dt)
         rhs = jnp.where(unknown, rho / dt * src, 0.0)
         a = op.laplacian_coefficients(scheme.laplacian, p1, kernel, model.re_lap, model.lc_lap, pm)
+        penalty = None
+        if smooth:
+            rhs = (1.0 - s_ind) * rhs
+            penalty = pressure.surface_penalty(a, s_ind)
         coarse = None
         if model.preconditioner == "two_level":
             coarse = (pressure.aggregates(x_star, unknown, model.coarse_cell, model.coarse_size),
@@ -92,7 +105,7 @@ def make_step(model: Model):
         if "surface_tension" in model.effects:   # Laplace pressure on the free surface
             known = laplace_pressure(model, params, state, p1, surface)
         p, info = pressure.solve(a, p1.j, unknown, rhs, state.pressure, model.cg_tolerance,
-                                 model.cg_max_iterations, coarse, known)
+                                 model.cg_max_iterations, coarse, known, penalty)
         # named for remat policies (mpsjax.rollout): a rematerialised step can keep the solution
         # instead of repeating the CG
         p = checkpoint_name(p, "pressure")
@@ -105,6 +118,9 @@ def make_step(model: Model):
         grad = op.gradient(p, p1, kernel, model.re_n, lc_n.n0, pm, reference, corr)
         u_new = jnp.where(fluid[:, None], u_star - (dt / rho) * grad, u)
         x_new = jnp.where(fluid[:, None], x + dt * u_new, x)
+        for f in correction_fns:    # position corrections (particle shifting), pairs at r*
+            x_new, u_new = f(model, params, state.replace(position=x_new, velocity=u_new), p1,
+                             s_ind, corr, dt)
         flag = jnp.where(state.kind != FLUID, B_WALL, jnp.where(surface, B_SURFACE, B_INTERNAL))
         new = state.replace(position=x_new, velocity=u_new, pressure=p, number_density=n_star,
                             flag=flag.astype(jnp.int32), time=state.time + dt,
