@@ -86,7 +86,8 @@ def build(cfg: dict) -> Built:
         ac_distance_ratio=cfg["anticlustering"]["distance_ratio"], courant=tm["courant"],
         dt_min=tm["dt_min"], dt_max=dt_max, viscous_number=tm["viscous_number"],
         surface_detection=pr["surface_detection"], surface_width=float(pr["surface_width"]),
-        surface_asymmetry=pr["asymmetry_threshold"], density_relaxation=pr["density_relaxation"], shifting_max=cfg["shifting"]["max_shift"])
+        surface_asymmetry=pr["asymmetry_threshold"], density_relaxation=pr["density_relaxation"],
+        switch_width=pr["switch_width"], ac_switch_width=cfg["anticlustering"]["switch_width"], shifting_max=cfg["shifting"]["max_shift"])
     gravity = scene.setting(cfg, "gravity")
     cs = cfg["anticlustering"]["sound_speed"]
     cs = 10.0 * data.velocity_scale if cs is None else cs

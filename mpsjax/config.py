@@ -45,6 +45,7 @@ DEFAULTS = {
         "surface_detection": "number_density",  # number_density (the paper) | asymmetry
         "surface_width": 0.0,        # band of the smooth Dirichlet condition; 0 = hard switch
         "asymmetry_threshold": 0.2,
+        "switch_width": 0.0,         # GC's det_min and ECS's gamma switches blended over +-width/2
         "density_relaxation": 0.0,   # gamma: source += gamma (n* - n0)/(n0 dt) (Tanaka & Masunaga 2010)  # asymmetry: surface where |sum w r_ij|/(l0 n_i) > this
         "ecs_gamma": 0.97,           # gamma of eq. 11
         "gc_det_min": 0.3,           # GC falls back to eq. 4 where det(d M_i) < this
@@ -57,6 +58,7 @@ DEFAULTS = {
         "beta": 2.0,
         "sound_speed": None,         # c_s [m/s]; None = 10 x the scene's velocity scale
         "distance_ratio": 0.99,      # the 0.99 l0 switch of eq. 18
+        "switch_width": 0.0,         # ... blended over this many l0 (0 = the paper's switch)
     },
     "shifting": {                    # effect 'shifting' (mpsjax/shifting.py, Lind et al. 2012)
         "coefficient": 2.0,          # A of D = A l0 |u| dt
@@ -348,6 +350,8 @@ def _surface_section(cfg) -> None:
     _num(cfg, "pressure.surface_threshold", 0, 1, lo_open=True, hi_open=True)
     _num(cfg, "pressure.surface_width", 0, 1)
     _num(cfg, "pressure.density_relaxation", 0, 1)
+    _num(cfg, "pressure.switch_width", 0, 1)
+    _num(cfg, "anticlustering.switch_width", 0, 0.5)
     _num(cfg, "pressure.asymmetry_threshold", 0, 1, lo_open=True, hi_open=True)
     _num(cfg, "shifting.coefficient", 0, 100)
     _num(cfg, "shifting.max_shift", 0, 1, lo_open=True)

@@ -10,6 +10,7 @@ import jax.numpy as jnp
 
 from . import operators as op
 from . import shifting
+from .surface import smoothstep
 
 
 def gravity(model, params, state, pairs, dt):
@@ -42,6 +43,10 @@ def anticlustering(model, params, state, pairs, dt):
     on = pairs.valid & (vn < 0) & (pairs.r < model.ac_distance_ratio * l0)
     vsig = 0.5 * (2.0 * params["sound_speed"] - params["beta"] * vn) * (l0 / pairs.r) ** 4
     g = params["alpha"] * vsig * jnp.abs(model.kernel.dw(pairs.r, model.re_n)) / model.lc_n.n0
+    if model.ac_switch_width > 0:   # the 0.99 l0 switch blended over +-width/2 (docs/method_notes.md)
+        w = model.ac_switch_width * l0
+        on = pairs.valid & (vn < 0) & (pairs.r < model.ac_distance_ratio * l0 + 0.5 * w)
+        g = g * smoothstep((model.ac_distance_ratio * l0 - pairs.r) / w + 0.5)
     phi = jnp.where(on, -0.5 * jnp.expm1(-2.0 * jnp.where(on, g, 0.0) * dt), 0.0)
     dv = jnp.sum((phi * vn)[..., None] * e, axis=1)
     return dv / dt

@@ -41,6 +41,8 @@ class Model:
     surface_width: float = 0.0      # band of the smooth Dirichlet condition (0: hard switch)
     surface_asymmetry: float = 0.2  # a_th of the 'asymmetry' detection
     density_relaxation: float = 0.0  # gamma of the mixed source (0: the scheme's source alone)
+    switch_width: float = 0.0       # GC det and ECS gamma switches blended (relative width)
+    ac_switch_width: float = 0.0    # eq. 18's distance switch blended over this many l0
     shifting_max: float = 0.2       # |dr| < shifting_max l0 (effect 'shifting')
 
     @property

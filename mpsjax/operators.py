@@ -152,11 +152,13 @@ def gradient(phi, p: Pairs, kernel: Kernel, re, n0, mask, reference="self", corr
     return jnp.where(usable[:, None], corrected, standard)
 
 
-def correction_matrix(p: Pairs, kernel: Kernel, re, mask, det_min):
+def correction_matrix(p: Pairs, kernel: Kernel, re, mask, det_min, width=0.0, n0=None):
     """C_i = (sum_j w_ij r_ij (x) r_ij / r_ij^2)^(-1) (eq. 15 with V_j = 1/n_i folded in, so the
     gradient of any linear field is exact).  Where det(d * M_i) < det_min, with M_i the moment
     matrix normalised by n_i (isotropic full support: M = I/d, det(dM) = 1), the inverse is
-    ill-conditioned (free surface, isolated particles): C_i = 0 there, meaning "use eq. 4"."""
+    ill-conditioned (free surface, isolated particles): C_i = 0 there, meaning "use eq. 4".
+    ``width`` > 0 blends the two instead of switching: C_i = chi C_i + (1 - chi) (d/n0) I, chi the
+    smoothstep of (det - det_min)/(width det_min) + 1/2, so the gradient is continuous in r."""
     d = p.rij.shape[-1]
     w = jnp.where(mask, kernel.w(p.r, re), 0.0)
     e = p.rij / p.r[..., None]
@@ -165,9 +167,15 @@ def correction_matrix(p: Pairs, kernel: Kernel, re, mask, det_min):
     safe_n = jnp.where(n > 0, n, 1.0)
     adj, det_m = _adjugate_det(m)
     det = det_m * (d / safe_n) ** d      # det(d * M / n)
-    ok = (det > det_min) & (n > 0)
-    inv = adj / jnp.where(ok, det_m, 1.0)[:, None, None]
-    return jnp.where(ok[:, None, None], inv, 0.0)
+    if width == 0:
+        ok = (det > det_min) & (n > 0)
+        inv = adj / jnp.where(ok, det_m, 1.0)[:, None, None]
+        return jnp.where(ok[:, None, None], inv, 0.0)
+    from .surface import smoothstep
+    ok = (det > det_min * (1.0 - 0.5 * width)) & (n > 0)
+    chi = jnp.where(ok, smoothstep((det - det_min) / (width * det_min) + 0.5), 0.0)
+    inv = jnp.where(ok[:, None, None], adj / jnp.where(ok, det_m, 1.0)[:, None, None], 0.0)
+    return chi[:, None, None] * inv + ((1.0 - chi) * d / n0)[:, None, None] * jnp.eye(d, dtype=m.dtype)
 
 
 def _adjugate_det(m):

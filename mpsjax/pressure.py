@@ -32,9 +32,16 @@ def source_hs(dndt_star, n0_div):
     return dndt_star / n0_div
 
 
-def source_ecs(dndt_star, dndt_k, n_k, n_init, n0, n0_div, gamma, dt):
-    """Eq. 11: HS plus the two error-compensating parts of Khayyer & Gotoh (2011)."""
-    n_ref = jnp.where(n_k > gamma * n0, n0, jnp.maximum(n_init, 1e-12 * n0))
+def source_ecs(dndt_star, dndt_k, n_k, n_init, n0, n0_div, gamma, dt, width=0.0):
+    """Eq. 11: HS plus the two error-compensating parts of Khayyer & Gotoh (2011); ``width`` > 0
+    blends n_r between (n_i)_s and n0 over n^k/n0 in gamma +- width/2 instead of switching."""
+    n_s = jnp.maximum(n_init, 1e-12 * n0)
+    if width == 0:
+        n_ref = jnp.where(n_k > gamma * n0, n0, n_s)
+    else:
+        from .surface import smoothstep
+        chi = smoothstep((n_k / n0 - gamma) / width + 0.5)
+        n_ref = chi * n0 + (1.0 - chi) * n_s
     dev = (n_k - n_ref) / n_ref
     rate = dndt_k / n0_div
     return dndt_star / n0_div + jnp.abs(dev) * rate + jnp.abs(dt * rate) * dev / dt

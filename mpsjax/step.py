@@ -88,7 +88,7 @@ def make_step(model: Model):
                 n_k = op.number_density(p0, kernel, model.re_n)
                 dndt_k = op.dn_dt(u, p0, kernel, model.re_n)
                 src = pressure.source_ecs(dndt_star, dndt_k, n_k, state.n_init, lc_n.n0,
-                                          lc_n.n0_div, model.ecs_gamma, dt)
+                                          lc_n.n0_div, model.ecs_gamma, dt, model.switch_width)
         if model.density_relaxation > 0:   # mixed source (Tanaka & Masunaga 2010, eq. 14)
             src = src + model.density_relaxation * pressure.source_standard(n_star, lc_n.n0, dt)
         rhs = jnp.where(unknown, rho / dt * src, 0.0)
@@ -114,7 +114,8 @@ def make_step(model: Model):
         # 3. pressure correction
         corr = None
         if scheme.gradient == "gc":
-            corr = op.correction_matrix(p1, kernel, model.re_n, pm, model.gc_det_min)
+            corr = op.correction_matrix(p1, kernel, model.re_n, pm, model.gc_det_min,
+                                        model.switch_width, lc_n.n0)
         grad = op.gradient(p, p1, kernel, model.re_n, lc_n.n0, pm, reference, corr)
         u_new = jnp.where(fluid[:, None], u_star - (dt / rho) * grad, u)
         x_new = jnp.where(fluid[:, None], x + dt * u_new, x)

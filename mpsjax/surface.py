@@ -7,7 +7,7 @@ A criterion gives every pressure-carrying particle a *margin* m_i, positive on t
       m = max((beta_fs n0 - n*_i)/(beta_fs n0),  A_i/a_th - 1),   A_i = |sum_j w_ij r_ij| / (l0 sum_j w_ij)
 A_i is the kernel-weighted offset of the neighbours' centroid in units of l0: 0 inside any
 lattice, stretched or compressed (the drop's columns, the layer on a tank floor), 0.43 (2D BK)
-/ 0.30 (3D BK) on a flat surface row, and exactly 0 one row below it (docs/method_notes.md).
+/ 0.30 (3D BK) on a flat surface row, and 3e-4 one row below it (docs/method_notes.md).
 Both margins are continuous in the positions.
 
 Flag B = 0 where m > 0.  The indicator s = S(m / width + 1/2), S the C2 smoothstep, blends the

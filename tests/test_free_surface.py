@@ -1,0 +1,140 @@
+"""The free surface (mpsjax.surface, pressure.surface_penalty) and particle shifting: detection on
+lattices, the smooth Dirichlet condition against the hard switch, pressure continuity across the
+threshold, shifting's effect on a clustered pair."""
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from conftest import lattice
+from mpsjax import kernels, neighbors, operators as op, pressure, surface
+from mpsjax import shifting
+
+
+def _pairs(x, re=2.1):
+    act = np.ones(len(x), bool)
+    nb = neighbors.allocate(x, act, re, 0.0)
+    return op.pairs(jnp.asarray(x), nb.idx, jnp.asarray(act), 100.0)
+
+
+def _asym(x, l0=1.0, re=2.1):
+    p = _pairs(x, re)
+    w = jnp.where(p.valid, kernels.BSPLINE.w(p.r, re), 0.0)
+    return np.asarray(surface.asymmetry(p, w, l0))
+
+
+@pytest.mark.parametrize("stretch", [1.0, 1.9, 0.6])
+def test_asymmetry_is_zero_inside_any_lattice_and_large_on_its_surface(stretch):
+    """Interior of a lattice stretched along x and compressed along y (area kept, the drop's
+    columns): A = 0 to rounding; the top row of a half-plane: A = 0.426 (2D BK, r_e = 2.1 l0),
+    the row below it 3e-4 -- while n/n0 of the stretched interior is far from 1 (the paper's
+    criterion misfires there)."""
+    x = lattice(24, 2) * np.array([stretch, 1.0 / stretch])
+    a = _asym(x)
+    inner = (np.abs(x[:, 0]) < x[:, 0].max() - 3 * stretch) & (np.abs(x[:, 1]) < x[:, 1].max() - 3 / stretch)
+    assert inner.sum() > 50
+    assert np.abs(a[inner]).max() < 1e-12
+    if stretch == 1.0:
+        top = (x[:, 1] == x[:, 1].max()) & (np.abs(x[:, 0]) < 8)
+        below = (np.isclose(x[:, 1], x[:, 1].max() - 1)) & (np.abs(x[:, 0]) < 8)
+        np.testing.assert_allclose(a[top], 0.426, atol=2e-3)
+        assert np.abs(a[below]).max() < 1e-3            # 3e-4: w(2 l0) of BK at 2.1 l0
+    else:   # the number density of the stretched interior is off, A is not
+        p = _pairs(x)
+        n = np.asarray(op.number_density(p, kernels.BSPLINE, 2.1))
+        lc = op.lattice_constants(kernels.BSPLINE, 2.1, 1.0, 2)
+        assert np.abs(n[inner] / lc.n0 - 1).max() > 0.05
+
+
+def test_indicator_is_continuous_and_its_zero_width_limit_is_the_switch():
+    m = jnp.linspace(-1, 1, 2001)
+    s = np.asarray(surface.indicator(m, 0.5))
+    assert s[0] == 0 and s[-1] == 1 and np.all(np.diff(s) >= 0)
+    assert np.abs(np.diff(s)).max() < 4e-3          # no jump: max slope 15/8 per width
+    assert s[1000] == pytest.approx(0.5)
+    hard = np.asarray(surface.indicator(m, 0.0))
+    np.testing.assert_array_equal(hard, (np.asarray(m) > 0).astype(float))
+
+
+def _ppe(x, re=2.1):
+    p = _pairs(x, re)
+    k = kernels.BSPLINE
+    lc = op.lattice_constants(k, re, 1.0, 2)
+    a = op.laplacian_coefficients("hl", p, k, re, lc, p.valid)
+    n = op.number_density(p, k, re)
+    return p, a, n, lc
+
+
+def test_penalty_at_full_weight_is_the_hard_dirichlet_solve(rng):
+    """s in {0, 1}: (A + diag kappa) p = (1 - s) b gives the hard-switch pressure to ~eps."""
+    x = lattice(14, 2) + rng.uniform(-0.1, 0.1, (196, 2))
+    p, a, n, lc = _ppe(x)
+    surf = np.asarray(op.free_surface(n, lc.n0, 0.97))
+    b = jnp.asarray(rng.uniform(1, 2, len(x)))
+    hard, ih = pressure.solve(a, p.j, jnp.asarray(~surf), jnp.where(~surf, b, 0.0),
+                              jnp.zeros(len(x)), 1e-12, 2000)
+    s = jnp.asarray(surf, float)
+    soft, isoft = pressure.solve(a, p.j, jnp.ones(len(x), bool), (1 - s) * b, jnp.zeros(len(x)),
+                                 1e-12, 2000, penalty=pressure.surface_penalty(a, s))
+    assert bool(ih.converged) and bool(isoft.converged)
+    scale = float(jnp.abs(hard).max())
+    assert float(jnp.abs(soft - hard).max()) < 1e-5 * scale
+    assert float(jnp.abs(soft[surf]).max()) < 1e-5 * scale
+
+
+def test_smooth_surface_pressure_is_continuous_as_a_particle_crosses_the_threshold():
+    """Pull one particle of a block's top row outwards in 200 small steps: with the hard switch
+    the pressure of its neighbour jumps when it flips to the surface; with the smooth condition
+    (width 0.5) the largest change between steps is a small fraction of that jump."""
+    x0 = lattice(12, 2)
+    top = int(np.argmax(x0[:, 1] - 1e-3 * np.abs(x0[:, 0])))     # top row, centre
+    below = int(np.argmin(np.linalg.norm(x0 - (x0[top] - [0, 1]), axis=1)))
+    k = kernels.BSPLINE
+    model = type("M", (), dict(lc_n=op.lattice_constants(k, 2.1, 1.0, 2), surface_threshold=0.97,
+                               surface_detection="number_density", kernel=k, re_n=2.1,
+                               spacing=1.0))()
+    history = {0.0: [], 0.5: []}
+    for shift in np.linspace(-0.6, 0.0, 200):   # the top particle moves down into the block
+        x = x0.copy()
+        x[top, 1] += shift
+        p, a, n, lc = _ppe(x)
+        m = surface.margin(model, p, n, p.valid)
+        for width in history:
+            s = surface.indicator(m, width)
+            b = jnp.ones(len(x))
+            un = jnp.ones(len(x), bool)
+            if width == 0:
+                un = ~(m > 0)
+                sol, info = pressure.solve(a, p.j, un, jnp.where(un, b, 0.0), jnp.zeros(len(x)),
+                                           1e-12, 3000)
+            else:
+                sol, info = pressure.solve(a, p.j, un, (1 - s) * b, jnp.zeros(len(x)), 1e-12, 3000,
+                                           penalty=pressure.surface_penalty(a, s))
+            assert bool(info.converged)
+            history[width].append(float(sol[below]))
+    jump_hard = np.abs(np.diff(history[0.0])).max()
+    jump_soft = np.abs(np.diff(history[0.5])).max()
+    assert jump_hard > 0.05 * np.abs(history[0.0]).max()       # the switch flips at least once
+    assert jump_soft < 0.1 * jump_hard
+
+
+def test_shifting_pushes_a_close_pair_apart_and_keeps_a_lattice():
+    """A pair at 0.1 l0 inside a moving lattice is pushed apart (by at most max_shift l0 each);
+    on the undisturbed lattice interior the shift is zero."""
+    x = lattice(10, 2)
+    i = int(np.argmin(np.linalg.norm(x, axis=1)))
+    j = int(np.argmin(np.linalg.norm(x - (x[i] + [1.0, 0.0]), axis=1)))
+    x[j] = x[i] + [0.1, 0.0]
+    u = jnp.ones_like(jnp.asarray(x)) * jnp.asarray([0.0, 1.0])
+    p = _pairs(x)
+    k = kernels.BSPLINE
+    model = type("M", (), dict(lc_n=op.lattice_constants(k, 2.1, 1.0, 2), kernel=k, re_n=2.1,
+                               spacing=1.0, dim=2, shifting_max=0.2))()
+    dr = np.asarray(shifting.displacement(model, {"shifting": jnp.asarray(2.0)}, u, p,
+                                          jnp.zeros(len(x)), 0.2))
+    assert dr[i, 0] < -0.05 and dr[j, 0] > 0.05                    # apart along the pair
+    assert np.abs(dr).max() <= 0.2 + 1e-12
+    x2 = lattice(10, 2)
+    dr2 = np.asarray(shifting.displacement(model, {"shifting": jnp.asarray(2.0)}, u, _pairs(x2),
+                                           jnp.zeros(len(x2)), 0.2))
+    inner = np.abs(x2).max(axis=1) < 2.5
+    assert np.abs(dr2[inner]).max() < 1e-12
