@@ -4,7 +4,7 @@
 # The dt schedule is the Courant schedule of a forward run at the alpha, beta below (docs/gradients.md).
 # Twin experiment instead: --set calibration.reference=run (the run with calibration.truth applied).
 scene: swirl2d
-scheme: MPS-HS-HL-ECS-GC-OK-AC        # Case 5 of Table 1
+scheme: MPS-HS-HL-ECS-GC-BK-AC        # Case 4: the OK kernel's w', w'' jump at r_e (docs/gradients.md)
 precision: float64
 particles:
   spacing: 0.05
@@ -16,7 +16,6 @@ anticlustering:
   sound_speed: 1.0                    # small c_s: the AC damping is not saturated, so beta matters
 pressure:
   tolerance: 1.0e-10
-  surface_threshold: 0.93             # as configs/swirl2d.yaml: 0.97 sheds surface rows (docs/method_notes.md)
 geometry:
   length: 1.0
   omega: 10.0

@@ -10,9 +10,11 @@ lattice, stretched or compressed (the drop's columns, the layer on a tank floor)
 / 0.30 (3D BK) on a flat surface row, and 3e-4 one row below it (docs/method_notes.md).
 Both margins are continuous in the positions.
 
-Flag B = 0 where m > 0.  The indicator s = S(m / width + 1/2), S the C2 smoothstep, blends the
-Dirichlet condition in continuously over the band |m| < width/2 (pressure.solve(penalty=)); width
-0 is the paper's hard switch s = [m > 0].
+Flag B = 0 where m > 0.  The indicator s = S(m / width), S the C2 smoothstep, blends the
+Dirichlet condition in continuously over the band 0 < m < width (pressure.solve(penalty=)):
+particles with m <= 0 keep exactly the interior equation (a band centred on m = 0 reached into
+the swirl's expanded, low-n* interior, whose suction it then pinned towards 0: the patch flew
+apart); width 0 is the paper's hard switch s = [m > 0].
 """
 from __future__ import annotations
 
@@ -59,4 +61,4 @@ def indicator(m, width):
     """s_i in [0, 1]: the weight of particle i's Dirichlet condition (module docstring)."""
     if width == 0:
         return (m > 0).astype(m.dtype)
-    return smoothstep(m / width + 0.5)
+    return smoothstep(m / width)

@@ -50,7 +50,7 @@ def test_indicator_is_continuous_and_its_zero_width_limit_is_the_switch():
     s = np.asarray(surface.indicator(m, 0.5))
     assert s[0] == 0 and s[-1] == 1 and np.all(np.diff(s) >= 0)
     assert np.abs(np.diff(s)).max() < 4e-3          # no jump: max slope 15/8 per width
-    assert s[1000] == pytest.approx(0.5)
+    assert np.all(s[:1001] == 0) and s[1250] == pytest.approx(0.5)   # m <= 0: interior, exactly
     hard = np.asarray(surface.indicator(m, 0.0))
     np.testing.assert_array_equal(hard, (np.asarray(m) > 0).astype(float))
 
@@ -138,3 +138,30 @@ def test_shifting_pushes_a_close_pair_apart_and_keeps_a_lattice():
                                            jnp.zeros(len(x2)), 0.2))
     inner = np.abs(x2).max(axis=1) < 2.5
     assert np.abs(dr2[inner]).max() < 1e-12
+
+
+# the paper's free surface and switches (the schema defaults are the smooth, robust ones)
+PAPER = ["pressure.surface_detection=number_density", "pressure.surface_width=0",
+         "pressure.switch_width=0", "pressure.density_relaxation=0",
+         "anticlustering.switch_width=0", "pressure.surface_threshold=0.93"]
+
+
+@pytest.mark.heavy
+def test_paper_free_surface_reproduces_the_stored_case5_probes():
+    """swirl2d Case 5 with the paper's detection, hard switch and no shifting: every probe equal
+    to the one stored from the code before the smooth free surface (3cd0a14) to 1e-10."""
+    import csv
+    from pathlib import Path
+    import mpsjax
+    root = Path(__file__).resolve().parents[1]
+    cfg = mpsjax.load_config(root / "configs" / "swirl2d.yaml", PAPER + ["output.vtk=false"])
+    assert "shifting" not in (cfg["effects"] or [])
+    r = mpsjax.simulate(cfg)
+    assert r.status == "completed", r.reason
+    with open(root / "tests" / "data" / "swirl2d_case5_paper_probes.csv") as f:
+        ref = list(csv.DictReader(f))
+    assert len(r.rows["time"]) == len(ref)
+    for k in ref[0]:
+        want = np.array([float(row[k]) for row in ref])
+        np.testing.assert_allclose(np.asarray(r.rows[k]), want, rtol=1e-10,
+                                   atol=1e-10 * np.abs(want).max(), err_msg=k)
