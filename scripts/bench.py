@@ -3,7 +3,10 @@
 particle-steps/s, CG iterations per step, compile time and peak memory.  Each case runs in its
 own process (clean peak RSS).  Prints a markdown table; targets in docs/benchmarks.md.
 
-    .venv/bin/python scripts/bench.py [--quick]
+    .venv/bin/python scripts/bench.py [--quick] [--paper]
+
+--paper runs every case a second time, alternated, with the paper's free surface and switches
+(mpsjax.surface.PAPER_SETTINGS, no 'shifting') and adds the ms/step ratio of the two.
 """
 import argparse
 import json
@@ -26,7 +29,12 @@ import json, resource, sys, time
 sys.path.insert(0, ".")
 import mpsjax
 from mpsjax.api import summary
-cfg = mpsjax.load_config(f"configs/{sys.argv[1]}.yaml", overrides=sys.argv[2:])
+paper = sys.argv[2] == "paper"
+from mpsjax.surface import PAPER_SETTINGS
+ov = sys.argv[3:] + (list(PAPER_SETTINGS) if paper else [])
+cfg = mpsjax.load_config(f"configs/{sys.argv[1]}.yaml", overrides=ov)
+if paper and cfg["effects"]:
+    cfg["effects"] = [e for e in cfg["effects"] if e != "shifting"]
 b = mpsjax.build(cfg)
 r = mpsjax.simulate(b)
 s = summary(b, r)
@@ -40,32 +48,40 @@ print("RESULT " + json.dumps(s))
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="shorter runs")
+    ap.add_argument("--paper", action="store_true", help="also the paper's free surface, alternated")
     args = ap.parse_args()
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     rows = []
     for scene, ov in CASES:
         if args.quick:
             ov = [o if not o.startswith("time.t_end") else "time.t_end=0.02" for o in ov]
-        p = subprocess.run([sys.executable, "-c", CHILD, scene, *ov], cwd=root, capture_output=True,
-                           text=True)
-        line = [l for l in p.stdout.splitlines() if l.startswith("RESULT ")]
-        if not line:
-            print(f"{scene}: failed\n{p.stderr[-2000:]}", file=sys.stderr)
-            continue
-        s = json.loads(line[0][7:])
-        rows.append(s)
+        for variant in (["default", "paper"] if args.paper else ["default"]):
+            p = subprocess.run([sys.executable, "-c", CHILD, scene, variant, *ov], cwd=root,
+                               capture_output=True, text=True)
+            line = [l for l in p.stdout.splitlines() if l.startswith("RESULT ")]
+            if not line:
+                print(f"{scene} ({variant}): failed\n{p.stderr[-2000:]}", file=sys.stderr)
+                continue
+            s = json.loads(line[0][7:])
+            s["variant"] = variant
+            rows.append(s)
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, {platform.platform()}, "
           f"jax {rows[0]['jax_version'] if rows else '?'}, device {rows[0]['device'] if rows else '?'}")
     print()
-    print("| scene | scheme | precision | particles | steps | status | ms/step | particle-steps/s "
-          "| CG it/step | compile s | peak RSS MB | note |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| scene | scheme | free surface | precision | particles | steps | status | ms/step "
+          "| particle-steps/s | CG it/step | compile s | peak RSS MB | note |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    ms_of = {}
     for s in rows:
         ms = 1e3 * s["wall_time_s"] / max(s["steps"], 1)
+        ms_of[(s["scene"], s["variant"])] = ms
         note = ""
         if "semi_major_err" in s:
             note = f"semi-major error {100 * s['semi_major_err']:.2f}%, wall {s['wall_time_s']:.1f} s"
-        print(f"| {s['scene']} | {s['scheme']} | {s['precision']} | {s['n_particles']} | {s['steps']} "
+        if s["variant"] == "paper" and (s["scene"], "default") in ms_of:
+            note += f" default/paper ms per step {ms_of[(s['scene'], 'default')] / ms:.2f}"
+        print(f"| {s['scene']} | {s['scheme']} | {s['variant']} | {s['precision']} "
+              f"| {s['n_particles']} | {s['steps']} "
               f"| {s['status']} | {ms:.1f} | {s['particle_steps_per_s']:.0f} "
               f"| {s['cg_iterations_mean']:.1f} | {s['compile_time_s']:.1f} | {s['peak_rss_mb']:.0f} "
               f"| {note} |")

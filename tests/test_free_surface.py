@@ -140,10 +140,8 @@ def test_shifting_pushes_a_close_pair_apart_and_keeps_a_lattice():
     assert np.abs(dr2[inner]).max() < 1e-12
 
 
-# the paper's free surface and switches (the schema defaults are the smooth, robust ones)
-PAPER = ["pressure.surface_detection=number_density", "pressure.surface_width=0",
-         "pressure.switch_width=0", "pressure.density_relaxation=0",
-         "anticlustering.switch_width=0", "pressure.surface_threshold=0.93"]
+# the paper's settings; swirl2d Case 5 was stored with beta_fs = 0.93 (configs/swirl2d.yaml then)
+PAPER = list(surface.PAPER_SETTINGS) + ["pressure.surface_threshold=0.93"]
 
 
 @pytest.mark.heavy

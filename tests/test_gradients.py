@@ -100,3 +100,25 @@ def test_float32_gradients_are_finite():
     loss, g = cal.loss_and_grad(cfg, POINT)
     assert np.isfinite(loss) and loss > 0
     assert all(np.isfinite(v) and v != 0 for v in g.values()), g
+
+
+@pytest.mark.heavy
+def test_loss_is_smooth_so_the_gradient_describes_it():
+    """With the smooth free surface and blended switches (the defaults) dJ/dalpha and dJ/dbeta
+    agree with central differences at relative steps 1e-3 and 1e-4 within 1 % at four points
+    of the calibration range, and an 11-point scan of alpha over +-1e-3 leaves a quadratic by
+    less than 1e-6 J (the paper's hard switch: jumps of 0.4 % between alpha = 1 and 1 + 1e-4 at
+    l0 = 0.05, docs/gradients.md)."""
+    cfg = tiny_config()
+    A, B = "anticlustering.alpha", "anticlustering.beta"
+    for a, b in [(1.0, 2.0), (3.0, 2.0), (0.3, 0.5), (6.0, 6.0)]:
+        _, g = cal.loss_and_grad(cfg, {A: a, B: b})
+        for h in (1e-3, 1e-4):
+            fa = (cal.loss(cfg, {A: a * (1 + h), B: b}) - cal.loss(cfg, {A: a * (1 - h), B: b})) / (2 * h * a)
+            fb = (cal.loss(cfg, {A: a, B: b * (1 + h)}) - cal.loss(cfg, {A: a, B: b * (1 - h)})) / (2 * h * b)
+            assert fa == pytest.approx(g[A], rel=0.01), (a, b, h, fa, g[A])
+            assert fb == pytest.approx(g[B], rel=0.01, abs=1e-3 * abs(g[A])), (a, b, h, fb, g[B])
+    xs = 1.0 + np.linspace(-1e-3, 1e-3, 11)
+    ys = np.array([cal.loss(cfg, {A: x, B: 2.0}) for x in xs])
+    resid = ys - np.polyval(np.polyfit(xs - 1.0, ys, 2), xs - 1.0)
+    assert np.abs(resid).max() < 1e-6 * ys.mean()
