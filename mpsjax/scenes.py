@@ -182,6 +182,11 @@ def build_drop(cfg, scene: Scene):
                      probes, {"semi_major_end": a, "semi_minor_end": b})
 
 
+# dam-break `front` probe: fluid neighbours within r_e a particle needs to count as the body's
+# front, and how many of the farthest particles are tested
+FRONT_NEIGHBOURS, FRONT_CANDIDATES = 2, 256
+
+
 def build_tank(cfg, scene: Scene):
     """Hydrostatic tank or dam break: fluid block in a walled tank, gravity along -y."""
     g = scene.geom(cfg)
@@ -198,9 +203,25 @@ def build_tank(cfg, scene: Scene):
         H = g["column_height"]
         pos, kind = tank(interior, fluid_hi, l0, layers)
 
+        from jax import lax
+        # surge front (docs/method_notes.md, "Probes"): the largest x of a fluid particle with at
+        # least FRONT_NEIGHBOURS other fluid particles within r_e (the tip of a tongue one
+        # particle thick has 2; a lone particle or a pair thrown ahead does not count), plus
+        # l0/2; only the K particles farthest along x are tested (K x N distances a step)
+        re2 = (cfg["particles"]["re_number_density"] * l0) ** 2
+        k_cand = min(FRONT_CANDIDATES, len(pos))
+
         def front(s, n0):
             m = s.active & (s.kind == FLUID)
-            return jnp.max(jnp.where(m, s.position[:, 0], -jnp.inf)) + 0.5 * l0
+            xs, ic = lax.top_k(jnp.where(m, s.position[:, 0], -jnp.inf), k_cand)
+            p = lax.stop_gradient(s.position)
+            r2 = jnp.sum((p[ic][:, None, :] - p[None, :, :]) ** 2, axis=-1)
+            count = jnp.sum(m[None, :] & (r2 < re2), axis=1) - 1          # minus itself
+            ok = count >= FRONT_NEIGHBOURS
+            # none of the K qualifies (a spray of >= K particles): the K-th farthest, an upper bound
+            last = jnp.min(jnp.where(xs > -jnp.inf, xs, jnp.inf))
+            x = jnp.where(jnp.any(ok), jnp.max(jnp.where(ok, xs, -jnp.inf)), last)
+            return x + 0.5 * l0
 
         probes = {"front": front}
         exact = {"column_width": g["column_width"]}
