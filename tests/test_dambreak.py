@@ -24,11 +24,14 @@ MARTIN_MOYCE = [(0.832, 1.217), (1.219, 1.474), (1.997, 2.292), (2.547, 2.995)]
 TOLERANCE = 0.10      # issue 13: within 10 %
 T_END = 2.6           # run a little past the last point
 
-# measured with the shipped config (l0 = 10 mm, MPS-HS-HL-ECS-GC-BK-AC, float64) on 3cd0a14:
-# the surge runs ahead of the experiment early on; finer particles run further ahead (l0 = 5 mm:
-# +13.7, +16.1, +13.5, +11.4 %), as does the Gerris VOF reference (+18 % at T = 0.99)
-_FAILS = {0: "z/a = 1.359 against 1.217 (+11.7 %) at l0 = 10 mm",
-          1: "z/a = 1.683 against 1.474 (+14.2 %) at l0 = 10 mm"}
+# the points the shipped physics does not meet yet (an expected failure, kept strict: the test
+# fails once one of them comes within 10 %, so that it is taken off this list).  Measured with
+# the shipped config (l0 = 10 mm, MPS-HS-HL-ECS-GC-BK-AC, float64) on 3cd0a14: +11.7 and
+# +14.2 %; the surge runs ahead of the experiment, and finer particles run further ahead
+# (l0 = 5 mm: +13.7, +16.1, +13.5, +11.4 %; 2.5 mm: +14.2, +17.7, +14.5, +12.1 %), as does the
+# Gerris VOF reference (+18 % at T = 0.83); docs/method_notes.md, "Dam break against Martin &
+# Moyce (1952)"
+KNOWN_FAILING = (0, 1)
 
 
 def _scales(cfg):
@@ -39,18 +42,6 @@ def _scales(cfg):
     return geo["column_width"], g, geo["column_height"], geo["tank_length"]
 
 
-@pytest.fixture(scope="module")
-def run():
-    """The shipped dambreak2d run to T = 2.6: (built, result, a, g)."""
-    a, g, _, _ = _scales(mpsjax.load_config(CONFIG))
-    t_end = T_END / np.sqrt(2 * g / a)        # T = t sqrt(2 g / a) (Martin & Moyce 1952)
-    cfg = mpsjax.load_config(CONFIG, overrides=[f"time.t_end={t_end}"])
-    b = mpsjax.build(cfg)
-    r = mpsjax.simulate(b)
-    assert r.status == "completed", r.reason
-    return b, r, a, g
-
-
 def test_shipped_geometry_is_their_n2_2_column():
     """Column a x 2a (n^2 = 2) and a tank at least 4a long (z/a up to 3 plus a margin)."""
     a, g, h, length = _scales(mpsjax.load_config(CONFIG))
@@ -59,29 +50,35 @@ def test_shipped_geometry_is_their_n2_2_column():
 
 
 @pytest.mark.heavy
-def test_front_stays_off_the_far_wall(run):
-    """Up to T = 2.6 the surge has not reached the far wall (the tank is long enough), and the
-    probe starts at the column's face x = a."""
-    b, r, a, g = run
-    length = _scales(b.config)[3]
-    l0 = b.model.spacing
-    front = np.asarray(r.rows["front"])
+def test_surge_front_against_martin_moyce():
+    """The shipped dambreak2d to T = 2.6: z/a within 10 % of the experiment at its four points
+    (one test, so that the run is made once also under pytest-xdist).  The probe starts at the
+    column's face x = a and the surge stays off the far wall (the tank is long enough)."""
+    a, g, _, _ = _scales(mpsjax.load_config(CONFIG))
+    scale = np.sqrt(2 * g / a)                # Martin & Moyce (1952): T = t sqrt(2 g / a)
+    cfg = mpsjax.load_config(CONFIG, overrides=[f"time.t_end={T_END / scale}"])
+    b = mpsjax.build(cfg)
+    r = mpsjax.simulate(b)
+    assert r.status == "completed", r.reason
+    l0, length = b.model.spacing, _scales(cfg)[3]
+    T, front = np.asarray(r.rows["time"]) * scale, np.asarray(r.rows["front"])
     assert front[0] == pytest.approx(a, abs=0.1 * l0)
     assert front.max() < length - 2 * l0
+    assert T[-1] >= MARTIN_MOYCE[-1][0]
 
-
-@pytest.mark.heavy
-@pytest.mark.parametrize(
-    "i", [pytest.param(i, marks=pytest.mark.xfail(strict=True, reason=_FAILS[i])) if i in _FAILS
-          else i for i in range(len(MARTIN_MOYCE))],
-    ids=[f"T={T}" for T, _ in MARTIN_MOYCE])
-def test_surge_front_against_martin_moyce(run, i):
-    b, r, a, g = run
-    t, front = np.asarray(r.rows["time"]), np.asarray(r.rows["front"])
-    T = t * np.sqrt(2 * g / a)                # Martin & Moyce (1952): T = t sqrt(2 g / a)
-    T_exp, z_exp = MARTIN_MOYCE[i]
-    z = np.interp(T_exp, T, front / a)
-    assert z == pytest.approx(z_exp, rel=TOLERANCE), f"T = {T_exp}: z/a = {z:.3f}, exp {z_exp}"
+    z = np.array([np.interp(Te, T, front / a) for Te, _ in MARTIN_MOYCE])
+    z_exp = np.array([ze for _, ze in MARTIN_MOYCE])
+    err = z / z_exp - 1
+    within = np.abs(err) <= TOLERANCE
+    table = ", ".join(f"T = {Te}: z/a = {zi:.3f} vs {ze} ({100 * e:+.1f} %)"
+                      for (Te, ze), zi, e in zip(MARTIN_MOYCE, z, err))
+    missed = [i for i in range(len(MARTIN_MOYCE)) if not within[i] and i not in KNOWN_FAILING]
+    assert not missed, f"beyond 10 % at T = {[MARTIN_MOYCE[i][0] for i in missed]}: {table}"
+    met = [i for i in KNOWN_FAILING if within[i]]
+    assert not met, f"now within 10 %, take {met} off KNOWN_FAILING: {table}"
+    if KNOWN_FAILING:
+        pytest.xfail(f"known beyond 10 % at T = {[MARTIN_MOYCE[i][0] for i in KNOWN_FAILING]}: "
+                     f"{table}")
 
 
 def test_front_ignores_particles_thrown_ahead():
