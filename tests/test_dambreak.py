@@ -97,7 +97,7 @@ def test_front_ignores_particles_thrown_ahead():
     # a tongue of 5 particles on the floor ahead of the column, spacing l0
     tongue = a + 0.5 * l0 + l0 * np.arange(5)
     pos[inner[:5]] = np.stack([tongue, np.full(5, 0.5 * l0)], 1)
-    # a lone particle and a pair, well ahead and above
+    # a lone particle on the floor and a pair in the air, well ahead
     pos[inner[5]] = [a + 20 * l0, 0.5 * l0]
     pos[inner[6:8]] = [[a + 30 * l0, 5 * l0], [a + 31 * l0, 5 * l0]]
     s2 = s.replace(position=jnp.asarray(pos, s.position.dtype))
