@@ -14,7 +14,12 @@ anticlustering:
   alpha: 3.0
   beta: 2.0
   sound_speed: 1.0                    # small c_s: the AC damping is not saturated, so beta matters
+  switch_width: 0.1                   # eq. 18's switch blended: a loss smooth in alpha, beta
 pressure:
+  surface_detection: asymmetry        # the smooth, robust free surface (docs/method_notes.md):
+  surface_width: 0.25                 #   asymmetry detection, smooth Dirichlet band,
+  density_relaxation: 0.01            #   mixed source,
+  switch_width: 0.2                   #   GC / ECS switches blended
   tolerance: 1.0e-10
 geometry:
   length: 1.0

@@ -11,9 +11,8 @@ anticlustering:
   alpha: 3.0
   beta: 2.0
   sound_speed: 70.7                   # 10 x the corner speed omega L / sqrt(2)
-# free surface: the defaults (asymmetry detection, smooth condition; docs/method_notes.md); the
-# paper's: --set pressure.surface_detection=number_density --set pressure.surface_width=0
-#   --set pressure.surface_threshold=0.93 (0.97 sheds surface rows with the OK kernel)
+pressure:                             # tolerance: the precision's default (1e-8; float32 1e-5)
+  surface_threshold: 0.93             # 0.97 sheds surface rows with the OK kernel (docs/method_notes.md)
 geometry:
   length: 1.0
   omega: 10.0

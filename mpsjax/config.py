@@ -42,11 +42,11 @@ DEFAULTS = {
         "max_iterations": 2000,
         "surface_threshold": None,   # beta_fs: free surface where n* < beta_fs n0; None: 0.97
                                      # (number_density), 0.8 (asymmetry) (mpsjax/surface.py)
-        "surface_detection": "asymmetry",  # asymmetry | number_density (the paper's)
-        "surface_width": 0.25,       # band of the smooth Dirichlet condition; 0 = the hard switch
+        "surface_detection": "number_density",  # the paper's | asymmetry (docs/method_notes.md)
+        "surface_width": 0.0,        # band of the smooth Dirichlet condition; 0 = the hard switch
         "asymmetry_threshold": 0.2,
-        "switch_width": 0.2,         # GC's det_min and ECS's gamma switches blended; 0 = the paper's
-        "density_relaxation": 0.01,   # gamma: source += gamma (n* - n0)/(n0 dt) (Tanaka & Masunaga 2010)  # asymmetry: surface where |sum w r_ij|/(l0 n_i) > this
+        "switch_width": 0.0,         # GC's det_min and ECS's gamma switches blended; 0 = the paper's
+        "density_relaxation": 0.0,   # gamma: source += gamma (n* - n0)/(n0 dt) (Tanaka & Masunaga 2010)  # asymmetry: surface where |sum w r_ij|/(l0 n_i) > this
         "ecs_gamma": 0.97,           # gamma of eq. 11
         "gc_det_min": 0.3,           # GC falls back to eq. 4 where det(d M_i) < this
         "normalisation": "lattice",  # lattice | paper (docs/method_notes.md)
@@ -58,7 +58,7 @@ DEFAULTS = {
         "beta": 2.0,
         "sound_speed": None,         # c_s [m/s]; None = 10 x the scene's velocity scale
         "distance_ratio": 0.99,      # the 0.99 l0 switch of eq. 18
-        "switch_width": 0.1,         # ... blended over this many l0 (0 = the paper's switch)
+        "switch_width": 0.0,         # ... blended over this many l0 (0 = the paper's switch)
     },
     "shifting": {                    # effect 'shifting' (mpsjax/shifting.py, Lind et al. 2012)
         "coefficient": 3.0,          # A of D = A l0 |u| dt (docs/method_notes.md)

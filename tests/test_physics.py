@@ -32,23 +32,38 @@ def test_swirl2d_first_pressure_solve(scheme):
 
 @heavy
 def test_hydrostatic2d_bottom_pressure():
-    """H = 0.2 m, l0 = 5 mm: time-averaged bottom pressure after settling within 3% of rho g H."""
+    """H = 0.2 m, l0 = 5 mm, as shipped (the smooth free surface): over t in [0.2, 1] s the
+    bottom-centre pressure has mean within 1 %, standard deviation <= 5 % and largest deviation
+    <= 20 % of rho g H (the paper's hard switch: std 61 %, max 212 %; docs/method_notes.md)."""
     b, r = run("hydrostatic2d")
     assert r.status == "completed"
     t, p = r.rows["time"], r.rows["p_bottom"]
-    mean = p[t > 0.5].mean()
-    assert mean == pytest.approx(1000 * 9.8 * 0.2, rel=0.03)
+    rgh = 1000 * 9.8 * 0.2
+    late = p[t >= 0.2]
+    assert late.mean() == pytest.approx(rgh, rel=0.01)
+    assert late.std() <= 0.05 * rgh
+    assert np.abs(late - rgh).max() <= 0.20 * rgh
     # the water stays in the tank and at rest on average
     assert float(np.max(np.asarray(r.state.position)[np.asarray(r.state.fluid), 1])) < 0.21
 
 
 @heavy
-def test_elliptical_drop_semi_axis():
+def test_elliptical_drop_semi_axes_and_flags():
+    """5025 particles at 0.0076 s, as shipped (smooth free surface, shifting): both semi-axes
+    within 1 % of Monaghan's exact solution; at most 0.5 % of the particles more than 3 l0
+    inside the exact ellipse flagged free surface (the paper's criterion: +31 % and 13.5 %)."""
     b, r = run("elliptical_drop2d")
     assert r.status == "completed"
-    a_exact, _ = elliptical_drop(0.0076, 1.0, 100.0)
-    assert a_exact == pytest.approx(1.9445, abs=1e-4)
+    a_exact, b_exact = elliptical_drop(float(r.rows["time"][-1]), 1.0, 100.0)
+    assert elliptical_drop(0.0076, 1.0, 100.0)[0] == pytest.approx(1.9445, abs=1e-4)
     assert r.rows["semi_major"][-1] == pytest.approx(a_exact, rel=0.01)
+    assert r.rows["semi_minor"][-1] == pytest.approx(b_exact, rel=0.01)
+    x = np.asarray(r.state.position)
+    c = x.mean(0)
+    q = np.hypot((x[:, 0] - c[0]) / a_exact, (x[:, 1] - c[1]) / b_exact)
+    deep = q < 1 - 3 * b.model.spacing / b_exact   # >= 3 l0 from the ellipse (b < a)
+    assert deep.sum() > 2000
+    assert np.mean(np.asarray(r.state.flag)[deep] == 0) <= 0.005
 
 
 @heavy
