@@ -50,7 +50,7 @@ def test_indicator_is_continuous_and_its_zero_width_limit_is_the_switch():
     s = np.asarray(surface.indicator(m, 0.5))
     assert s[0] == 0 and s[-1] == 1 and np.all(np.diff(s) >= 0)
     assert np.abs(np.diff(s)).max() < 4e-3          # no jump: max slope 15/8 per width
-    assert np.all(s[:1001] == 0) and s[1250] == pytest.approx(0.5)   # m <= 0: interior, exactly
+    assert np.all(s[np.asarray(m) <= 0] == 0) and s[1250] == pytest.approx(0.5)  # m <= 0: exact
     hard = np.asarray(surface.indicator(m, 0.0))
     np.testing.assert_array_equal(hard, (np.asarray(m) > 0).astype(float))
 
@@ -154,7 +154,9 @@ def test_paper_free_surface_reproduces_the_stored_case5_probes():
     root = Path(__file__).resolve().parents[1]
     cfg = mpsjax.load_config(root / "configs" / "swirl2d.yaml", PAPER + ["output.vtk=false"])
     assert "shifting" not in (cfg["effects"] or [])
-    r = mpsjax.simulate(cfg)
+    b = mpsjax.build(cfg)
+    # stored from `mpsjax run` (its steps land on the snapshot times)
+    r = mpsjax.simulate(b, output_times=mpsjax.api.output_times(b))
     assert r.status == "completed", r.reason
     with open(root / "tests" / "data" / "swirl2d_case5_paper_probes.csv") as f:
         ref = list(csv.DictReader(f))
