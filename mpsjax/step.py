@@ -32,6 +32,52 @@ class StepInfo:
     overflow: jax.Array       # the compacted neighbour lists ran out of slots
 
 
+def _source(model, state, p0, p1, u_star, n_star, dt):
+    """The PPE source S of the scheme (eq. 7, 9/14 or 11), plus the mixed-source term
+    gamma (n* - n0)/(n0 dt) of Tanaka & Masunaga (2010) where pressure.density_relaxation > 0."""
+    kernel, lc_n, source = model.kernel, model.lc_n, model.scheme.source
+    if source == "standard":
+        src = pressure.source_standard(n_star, lc_n.n0, dt)
+    else:
+        dndt_star = op.dn_dt(u_star, p1, kernel, model.re_n)
+        if source == "hs":
+            src = pressure.source_hs(dndt_star, lc_n.n0_div)
+        else:
+            n_k = op.number_density(p0, kernel, model.re_n)
+            dndt_k = op.dn_dt(state.velocity, p0, kernel, model.re_n)
+            src = pressure.source_ecs(dndt_star, dndt_k, n_k, state.n_init, lc_n.n0,
+                                      lc_n.n0_div, model.ecs_gamma, dt, model.switch_width)
+    if model.density_relaxation > 0:
+        src = src + model.density_relaxation * pressure.source_standard(n_star, lc_n.n0, dt)
+    return src
+
+
+def _solve(model, params, state, p1, pm, x_star, rhs, surface, s_ind, unknown):
+    """The PPE at r*: hard (p = 0 rows removed) or smooth (every pressure carrier unknown, the
+    Dirichlet weight s_ind as a diagonal penalty, pressure.surface_penalty); Laplace pressure on
+    the surface with 'surface_tension'."""
+    a = op.laplacian_coefficients(model.scheme.laplacian, p1, model.kernel, model.re_lap,
+                                  model.lc_lap, pm)
+    penalty = None
+    if model.surface_width > 0:
+        rhs = (1.0 - s_ind) * rhs
+        penalty = pressure.surface_penalty(a, s_ind)
+    coarse = None
+    if model.preconditioner == "two_level":
+        coarse = (pressure.aggregates(x_star, unknown, model.coarse_cell, model.coarse_size),
+                  model.coarse_size)
+    known = None
+    if "surface_tension" in model.effects:   # Laplace pressure on the free surface
+        known = laplace_pressure(model, params, state, p1, surface)
+    p, info = pressure.solve(a, p1.j, unknown, rhs, state.pressure, model.cg_tolerance,
+                             model.cg_max_iterations, coarse, known, penalty)
+    # named for remat policies (mpsjax.rollout): a rematerialised step can keep the solution
+    # instead of repeating the CG
+    p = checkpoint_name(p, "pressure")
+    info = jax.tree_util.tree_map(lambda v: checkpoint_name(v, "pressure_info"), info)
+    return p, info
+
+
 def make_step(model: Model):
     """Return ``step(params, state, idx, dt, tight_capacity) -> (state, StepInfo)``.
 
@@ -44,7 +90,6 @@ def make_step(model: Model):
                          "'anticlustering' is listed exactly when the scheme has AC (api.build)")
     effect_fns = [EFFECTS[name] for name in model.effects if name in EFFECTS]
     correction_fns = [CORRECTIONS[name] for name in model.effects if name in CORRECTIONS]
-    smooth = model.surface_width > 0
     needs_p0 = bool(effect_fns) or scheme.source == "ecs"   # pairs at r^n: forces, ECS terms
     lc_n = model.lc_n
     reference = "min" if scheme.gradient == "gm" else "self"
@@ -57,61 +102,28 @@ def make_step(model: Model):
         rho = params["density"]
 
         # 1. explicit part
-        over0 = jnp.asarray(False)
+        over0, p0 = jnp.asarray(False), None
         if needs_p0:
-            p0, over0 = op.compact(x, idx, state.active, model.r_search,
-                                   cap, model.far)
+            p0, over0 = op.compact(x, idx, state.active, model.r_search, cap, model.far)
         u_star = u
         if effect_fns:
             acc = sum(f(model, params, state, p0, dt) for f in effect_fns)
             u_star = jnp.where(fluid[:, None], u + dt * acc, u)
         x_star = jnp.where(fluid[:, None], x + dt * u_star, x)
 
-        # 2. pressure Poisson equation at r*
-        p1, over1 = op.compact(x_star, idx, state.active, model.r_search,
-                               cap, model.far)
+        # 2. pressure Poisson equation at r*, free surface by mpsjax.surface
+        p1, over1 = op.compact(x_star, idx, state.active, model.r_search, cap, model.far)
         pm = p1.valid & carries_p[:, None] & carries_p[p1.j]
         n_star = op.number_density(p1, kernel, model.re_n)
         margin = fs.margin(model, p1, n_star, p1.valid)
         surface = (margin > 0) & carries_p
         s_ind = jnp.where(carries_p, fs.indicator(margin, model.surface_width), 0.0)
-        # smooth surface: every pressure carrier is unknown, its Dirichlet weight s_ind enters
-        # as a diagonal penalty (pressure.surface_penalty); hard: p = 0 rows removed
-        unknown = carries_p if smooth else carries_p & ~surface
-        if scheme.source == "standard":
-            src = pressure.source_standard(n_star, lc_n.n0, dt)
-        else:
-            dndt_star = op.dn_dt(u_star, p1, kernel, model.re_n)
-            if scheme.source == "hs":
-                src = pressure.source_hs(dndt_star, lc_n.n0_div)
-            else:
-                n_k = op.number_density(p0, kernel, model.re_n)
-                dndt_k = op.dn_dt(u, p0, kernel, model.re_n)
-                src = pressure.source_ecs(dndt_star, dndt_k, n_k, state.n_init, lc_n.n0,
-                                          lc_n.n0_div, model.ecs_gamma, dt, model.switch_width)
-        if model.density_relaxation > 0:   # mixed source (Tanaka & Masunaga 2010, eq. 14)
-            src = src + model.density_relaxation * pressure.source_standard(n_star, lc_n.n0, dt)
+        unknown = carries_p if model.surface_width > 0 else carries_p & ~surface
+        src = _source(model, state, p0, p1, u_star, n_star, dt)
         rhs = jnp.where(unknown, rho / dt * src, 0.0)
-        a = op.laplacian_coefficients(scheme.laplacian, p1, kernel, model.re_lap, model.lc_lap, pm)
-        penalty = None
-        if smooth:
-            rhs = (1.0 - s_ind) * rhs
-            penalty = pressure.surface_penalty(a, s_ind)
-        coarse = None
-        if model.preconditioner == "two_level":
-            coarse = (pressure.aggregates(x_star, unknown, model.coarse_cell, model.coarse_size),
-                      model.coarse_size)
-        known = None
-        if "surface_tension" in model.effects:   # Laplace pressure on the free surface
-            known = laplace_pressure(model, params, state, p1, surface)
-        p, info = pressure.solve(a, p1.j, unknown, rhs, state.pressure, model.cg_tolerance,
-                                 model.cg_max_iterations, coarse, known, penalty)
-        # named for remat policies (mpsjax.rollout): a rematerialised step can keep the solution
-        # instead of repeating the CG
-        p = checkpoint_name(p, "pressure")
-        info = jax.tree_util.tree_map(lambda v: checkpoint_name(v, "pressure_info"), info)
+        p, info = _solve(model, params, state, p1, pm, x_star, rhs, surface, s_ind, unknown)
 
-        # 3. pressure correction
+        # 3. pressure correction, then position corrections (particle shifting) on pairs at r*
         corr = None
         if scheme.gradient == "gc":
             corr = op.correction_matrix(p1, kernel, model.re_n, pm, model.gc_det_min,
@@ -119,7 +131,7 @@ def make_step(model: Model):
         grad = op.gradient(p, p1, kernel, model.re_n, lc_n.n0, pm, reference, corr)
         u_new = jnp.where(fluid[:, None], u_star - (dt / rho) * grad, u)
         x_new = jnp.where(fluid[:, None], x + dt * u_new, x)
-        for f in correction_fns:    # position corrections (particle shifting), pairs at r*
+        for f in correction_fns:
             x_new, u_new = f(model, params, state.replace(position=x_new, velocity=u_new), p1,
                              s_ind, corr, dt)
         flag = jnp.where(state.kind != FLUID, B_WALL, jnp.where(surface, B_SURFACE, B_INTERNAL))
