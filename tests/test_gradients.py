@@ -109,7 +109,7 @@ def test_loss_is_smooth_so_the_gradient_describes_it():
     of the calibration range, and an 11-point scan of alpha over +-1e-3 leaves a quadratic by
     less than 1e-6 J (the paper's hard switch: jumps of 0.4 % between alpha = 1 and 1 + 1e-4 at
     l0 = 0.05, docs/gradients.md)."""
-    cfg = tiny_config()
+    cfg = tiny_config("calibration.reference=vof:swirl2d_gerris_l9")   # (3, 2) is no minimum
     A, B = "anticlustering.alpha", "anticlustering.beta"
     for a, b in [(1.0, 2.0), (3.0, 2.0), (0.3, 0.5), (6.0, 6.0)]:
         _, g = cal.loss_and_grad(cfg, {A: a, B: b})
