@@ -4,7 +4,9 @@ from __future__ import annotations
 import contextlib
 import csv
 import dataclasses
+import io
 import json
+import shutil
 import signal
 import sys
 import threading
@@ -14,17 +16,28 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+import yaml
 
-from . import operators as op
+from . import checkpoint as ckpt
+from . import coupling
+from . import driver
+from . import io as mio
 from . import neighbors
+from . import operators as op
+from . import references
 from .config import ConfigError, load_config
+from .driver import Limits, Result
+from .gas import cell_velocity
 from .io import atomic_write_text as _atomic_write
-from .integrate import Limits, Result, simulate as _simulate
 from .kernels import KERNELS
 from .model import Model, make_params
+from .plotting import plot_probes
+from .pressure import coarse_grid
+from .rows import columns
 from .scenes import SCENES, SceneData
 from .scheme import Scheme
 from .state import DUMMY, State, make_state
+from .step import make_step
 
 
 @dataclasses.dataclass
@@ -41,7 +54,6 @@ class Built:
 
     @property
     def step(self):
-        from .step import make_step
         return make_step(self.model)
 
     def __iter__(self):
@@ -51,7 +63,11 @@ class Built:
 
 
 def dtype_of(cfg):
-    return jnp.float64 if cfg["precision"] == "float64" else jnp.float32
+    """The config's float dtype; float64 turns on jax_enable_x64 (the one place that does)."""
+    if cfg["precision"] == "float64":
+        jax.config.update("jax_enable_x64", True)
+        return jnp.float64
+    return jnp.float32
 
 
 def build(cfg: dict) -> Built:
@@ -92,14 +108,13 @@ def build(cfg: dict) -> Built:
                          cfg["anticlustering"]["alpha"], cfg["anticlustering"]["beta"], cs, dtype,
                          surface_tension=cfg["fluid"]["surface_tension"])
     state = make_state(data.position, data.velocity, data.kind, dtype,
-                       active=(data.extra or {}).get("active"))   # inflow: inactive slots
+                       active=data.active)   # inflow: inactive slots
     # initial number density (n^k of the first step, and (n_i)_s of eq. 11)
     nb = neighbors.allocate(state.position, state.active, re_n, 0.0)
     pr0 = op.pairs(state.position, nb.idx, state.active, model.far)
     n_init = op.number_density(pr0, kernel, re_n)
     state = state.replace(n_init=n_init, number_density=n_init)
     if pr["preconditioner"] == "two_level":
-        from .pressure import coarse_grid
         h, size = coarse_grid(state.position, state.active & (state.kind != DUMMY), l0,
                               pr["coarse_cell"])
         model = dataclasses.replace(model, preconditioner="two_level", coarse_cell=h,
@@ -112,20 +127,29 @@ def build(cfg: dict) -> Built:
 
 
 def simulate(cfg_or_built, progress=None, **hooks) -> Result:
-    """Run a config (dict) or a ``Built`` to its end; returns an integrate.Result.
+    """Run a config (dict) or a ``Built`` to its end; returns a ``driver.Result``.
 
-    ``progress(carry, rows)`` is called between chunks; ``hooks`` go to ``integrate.simulate``
+    ``progress(carry, rows)`` is called between chunks; ``hooks`` go to ``driver.simulate``
     (output_times, on_output, after_chunk, resume)."""
     b = cfg_or_built if isinstance(cfg_or_built, Built) else build(cfg_or_built)
     cfg = b.config
-    if "gas" in b.model.effects:   # two-phase scenes: the coupled driver (fixed-dt chunks)
-        from .coupling import simulate_coupled
-        return simulate_coupled(b, progress=progress, **hooks)
-    return _simulate(b.model, b.params, b.state, b.limits, b.probes,
-                     chunk_length=int(cfg["time"]["chunk"]),
-                     skin=cfg["neighbors"]["skin"] * b.model.spacing,
-                     capacity_factor=cfg["neighbors"]["capacity_factor"], progress=progress,
-                     backend=cfg["neighbors"]["backend"], **hooks)
+    system, rule = system_of(b)
+    return driver.simulate(system, rule, b.params, b.state, b.limits,
+                           chunk_length=int(cfg["time"]["chunk"]),
+                           skin=cfg["neighbors"]["skin"] * b.model.spacing,
+                           capacity_factor=cfg["neighbors"]["capacity_factor"],
+                           backend=cfg["neighbors"]["backend"], progress=progress, **hooks)
+
+
+def system_of(b: Built):
+    """(driver.System, step-size rule) of a built scene: the MPS particles with the Courant
+    rule, or (scenes with the 'gas' effect) the coupled liquid + gas + inflow system with the
+    jet's fixed dt (``coupling.jet_dt``)."""
+    if "gas" in b.model.effects:
+        dt = coupling.jet_dt(b.model, b.params, b.scene.velocity_scale, b.limits.t_end,
+                             int(b.config["time"]["chunk"]))
+        return coupling.coupled_system(b.model, b.scene.extra, b.probes), driver.fixed_rule(dt)
+    return driver.mps_system(b.model, b.probes), driver.courant_rule(b.model)
 
 
 def output_times(b: Built):
@@ -165,8 +189,6 @@ def summary(b: Built, res: Result) -> dict:
 def write_gas(out_dir, gcfg, gstate):
     """The gas of a two-phase run: ``gas.vti`` (cell-centred pressure and velocity, VTK image
     data) and ``gas_slice.png`` (speed and pressure in the z = 0 plane, as the paper's Fig. 15)."""
-    from . import io as mio
-    from .gas import cell_velocity
     out = Path(out_dir)
     lo = [a for a, _ in gcfg.domain]
     h = [(hi - a) / n for (a, hi), n in zip(gcfg.domain, gcfg.shape)]
@@ -197,7 +219,6 @@ def reference_probes(b: Built):
     covering the longest time, then the finest; its probe-point pressure is drawn with the
     scene's pressure probe (p_centre, p_bottom) and its extra series (e.g. front) by name."""
     try:
-        from . import references
         cands = [references.load(nm) for nm in references.names()]
     except Exception:          # no shipped data in this install
         return {}, None
@@ -216,14 +237,11 @@ def reference_probes(b: Built):
 def write_outputs(out_dir, b: Built, res: Result) -> dict:
     """Write summary.json, probes.csv, the resolved config.yaml and (output.plots) probes.png
     into ``out_dir``; every file is written atomically."""
-    import io
-    import yaml
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     s = summary(b, res)
     _atomic_write(out / "summary.json", json.dumps(s, indent=2))
-    cols = ["time", *b.probes.keys(), "dt", "cg_iterations", "cg_residual", "u_max", "p_abs_max",
-            "n_ratio_max"]
+    cols = columns(b.probes)
     every = int(b.config["output"]["probe_every"])
     buf = io.StringIO()
     w = csv.writer(buf)
@@ -235,7 +253,6 @@ def write_outputs(out_dir, b: Built, res: Result) -> dict:
     _atomic_write(out / "probes.csv", buf.getvalue())
     _atomic_write(out / "config.yaml", yaml.safe_dump(b.config, sort_keys=False))
     if b.config["output"]["plots"] and n:
-        from .plotting import plot_probes
         ref, ref_name = reference_probes(b)
         title = f"{b.config['scene']}  {b.model.scheme.name}  ({res.status})"
         plot_probes(res.rows, out / "probes.png", exact=b.scene.exact, reference=ref,
@@ -297,95 +314,109 @@ class _Progress:
             self.bar.close()
 
 
-def run(config=None, out_dir=None, *, resume=False, progress=None, handle_signals=False) -> dict:
-    """Run a config to its end and write everything into ``out_dir``; returns the summary dict.
 
-    Writes config.yaml first, then particle snapshots (``particles.pvd`` + ``particles/*.vtp``)
-    at t = 0, every output.interval and at the end, orbax checkpoints under
-    ``out_dir/checkpoints`` (checkpoint.every_steps / every_minutes, and when a signal stops the
-    run), and at the end probes.csv, summary.json and probes.png.  ``resume=True`` continues the
-    newest checkpoint in ``out_dir`` with the config saved there (``config`` must then be None).
-    ``progress``: show a tqdm bar (None: only on a terminal).  ``handle_signals``: SIGTERM and
-    SIGINT stop the run cleanly at a chunk boundary with a checkpoint (status ``interrupted``)."""
-    import yaml
-    from . import checkpoint as ckpt
-    from . import io as mio
-
-    if out_dir is None:
-        raise ConfigError("--out: an output directory is required")
-    out = Path(out_dir)
-    cp_dir = out / "checkpoints"
+def _run_config(config, out: Path, resume: bool) -> dict:
+    """The resolved config of ``run``: the given one, or the one saved in ``out`` (resume)."""
     if resume:
         if config is not None:
             raise ConfigError("--resume: continues with the config saved in the run directory; "
                               "do not give a config too")
         if not (out / "config.yaml").exists():
             raise ConfigError(f"--resume: {out} holds no config.yaml (not a mpsjax run directory)")
-        if ckpt.latest_step(cp_dir) is None:
-            raise ConfigError(f"--resume: no checkpoint in {cp_dir}")
-        config = load_config(out / "config.yaml")
-    elif config is None:
+        if ckpt.latest_step(out / "checkpoints") is None:
+            raise ConfigError(f"--resume: no checkpoint in {out / 'checkpoints'}")
+        return load_config(out / "config.yaml")
+    if config is None:
         raise ConfigError("config: give a config file or dict")
-    cfg = load_config(config) if isinstance(config, (str, Path)) else config
-    b = build(cfg)
-    oc, cc = cfg["output"], cfg["checkpoint"]
-    if cfg["neighbors"]["backend"] != "hash" and (cc["every_steps"] or cc["every_minutes"]
-                                                   or handle_signals):
-        raise ConfigError("checkpoint: checkpoints need neighbors.backend=hash; set "
-                          "checkpoint.every_steps=0 and checkpoint.every_minutes=0 for jax_md")
-    out.mkdir(parents=True, exist_ok=True)
-    snap_dir = out / "particles"
-    if resume:
-        run_state, extra = ckpt.restore(cp_dir)
-        snapshots = [tuple(e) for e in extra["snapshots"]]
-    else:
-        import shutil
-        for stale in (cp_dir, snap_dir):   # a fresh run never mixes with an older one's files
-            if stale.exists():
-                shutil.rmtree(stale)
-        run_state, snapshots = None, []
-        _atomic_write(out / "config.yaml", yaml.safe_dump(cfg, sort_keys=False))
-    if oc["vtk"]:
-        snap_dir.mkdir(exist_ok=True)
+    return load_config(config) if isinstance(config, (str, Path)) else config
 
-    def snapshot(state):
-        if not oc["vtk"]:
+
+class _RunDir:
+    """A run directory: config.yaml, particle snapshots (particles.pvd + particles/*.vtp) and
+    orbax checkpoints (checkpoints/, every checkpoint.every_steps / every_minutes and when a
+    signal stops the run)."""
+
+    def __init__(self, out: Path, b: Built, aux_template, resume: bool):
+        self.out, self.b = out, b
+        self.oc, self.cc = b.config["output"], b.config["checkpoint"]
+        self.cp_dir, snap_dir = out / "checkpoints", out / "particles"
+        out.mkdir(parents=True, exist_ok=True)
+        if resume:
+            self.resume, extra = ckpt.restore(self.cp_dir, aux=aux_template)
+            self.snapshots = [tuple(e) for e in extra["snapshots"]]
+        else:
+            for stale in (self.cp_dir, snap_dir):   # a fresh run never mixes with older files
+                if stale.exists():
+                    shutil.rmtree(stale)
+            self.resume, self.snapshots = None, []
+            _atomic_write(out / "config.yaml", yaml.safe_dump(b.config, sort_keys=False))
+        if self.oc["vtk"]:
+            snap_dir.mkdir(exist_ok=True)
+        rs = self.resume
+        self.clock = {"steps": int(rs.carry.steps) if rs else 0, "t": time.monotonic()}
+
+    def snapshot(self, state):
+        if not self.oc["vtk"]:
             return
-        name = f"particles/particles_{len(snapshots):05d}.vtp"
-        mio.write_particles(out / name, state)
-        snapshots.append((float(state.time), name))
-        mio.write_pvd(out / "particles.pvd", snapshots)
+        name = f"particles/particles_{len(self.snapshots):05d}.vtp"
+        mio.write_particles(self.out / name, state)
+        self.snapshots.append((float(state.time), name))
+        mio.write_pvd(self.out / "particles.pvd", self.snapshots)
 
-    if run_state is None:
-        snapshot(b.state)
-    clock = {"steps": int(run_state.carry.steps) if run_state else 0, "t": time.monotonic()}
+    def after_chunk(self, flag):
+        """``after_chunk(run)`` of ``simulate``: a checkpoint when one is due or a signal came;
+        true (stop) after a signal."""
+        cc, clock = self.cc, self.clock
 
-    def save_checkpoint(rs):
-        ckpt.save(cp_dir, rs, {"snapshots": snapshots}, keep=int(cc["keep"]))
-        clock.update(steps=int(rs.carry.steps), t=time.monotonic())
-
-    gas_hooks = {}
-    if "gas" in b.model.effects:
-        gas_hooks["on_coupled"] = lambda cs: write_gas(out, b.scene.extra["gas"], cs.gas)
-    show = sys.stderr.isatty() if progress is None else bool(progress)
-    bar = _Progress(b, show, float(run_state.carry.state.time) if run_state else 0.0)
-    with _graceful_stop(handle_signals) as flag:
-        def after_chunk(rs):
+        def f(rs):
             steps = int(rs.carry.steps)
             due = ((cc["every_steps"] and steps - clock["steps"] >= cc["every_steps"])
                    or (cc["every_minutes"] and time.monotonic() - clock["t"] >= 60 * cc["every_minutes"]))
             if due or flag["stop"]:
-                save_checkpoint(rs)
+                ckpt.save(self.cp_dir, rs, {"snapshots": self.snapshots}, keep=int(cc["keep"]))
+                clock.update(steps=steps, t=time.monotonic())
             return flag["stop"] is not None
+        return f
 
+
+def run(config=None, out_dir=None, *, resume=False, progress=None, handle_signals=False) -> dict:
+    """Run a config to its end and write everything into ``out_dir``; returns the summary dict.
+
+    Writes config.yaml first, then particle snapshots (``particles.pvd`` + ``particles/*.vtp``)
+    at t = 0, every output.interval and at the end, orbax checkpoints under
+    ``out_dir/checkpoints`` (checkpoint.every_steps / every_minutes, and when a signal stops the
+    run), and at the end probes.csv, summary.json and probes.png (gas scenes: gas.vti and
+    gas_slice.png too).  ``resume=True`` continues the newest checkpoint in ``out_dir`` with
+    the config saved there (``config`` must then be None).  ``progress``: show a tqdm bar
+    (None: only on a terminal).  ``handle_signals``: SIGTERM and SIGINT stop the run cleanly at
+    a chunk boundary with a checkpoint (status ``interrupted``)."""
+    if out_dir is None:
+        raise ConfigError("--out: an output directory is required")
+    out = Path(out_dir)
+    cfg = _run_config(config, out, resume)
+    b = build(cfg)
+    cc = cfg["checkpoint"]
+    if cfg["neighbors"]["backend"] != "hash" and (cc["every_steps"] or cc["every_minutes"]
+                                                   or handle_signals):
+        raise ConfigError("checkpoint: checkpoints need neighbors.backend=hash; set "
+                          "checkpoint.every_steps=0 and checkpoint.every_minutes=0 for jax_md")
+    system, _ = system_of(b)
+    rd = _RunDir(out, b, system.initial(b.state)[1], resume)
+    if rd.resume is None:
+        rd.snapshot(b.state)
+    show = sys.stderr.isatty() if progress is None else bool(progress)
+    bar = _Progress(b, show, float(rd.resume.carry.state.time) if rd.resume else 0.0)
+    with _graceful_stop(handle_signals) as flag:
         try:
             res = simulate(b, progress=bar, output_times=output_times(b),
-                           on_output=lambda st, k: snapshot(st), after_chunk=after_chunk,
-                           resume=run_state, **gas_hooks)
+                           on_output=lambda st, k: rd.snapshot(st),
+                           after_chunk=rd.after_chunk(flag), resume=rd.resume)
         finally:
             bar.close()
         if res.status in ("diverged", "failed"):
-            snapshot(res.state)            # the state the detector stopped at, for ParaView
+            rd.snapshot(res.state)            # the state the detector stopped at, for ParaView
+        if "gas" in b.model.effects:
+            write_gas(out, b.scene.extra.gas, res.run.carry.aux.gas)
         s = write_outputs(out, b, res)
     s["signal"] = flag["stop"]
     return s

@@ -1,5 +1,6 @@
-"""Orbax checkpoints of a run: the scan carry (state, neighbour list, counters), the probe rows
-so far and the bookkeeping needed to continue exactly (``integrate.RunState``).
+"""Orbax checkpoints of a run: the scan carry (state, neighbour list, counters and the system's
+``aux`` pytree, e.g. the jet's gas and inflow states), the probe rows so far and the bookkeeping
+needed to continue exactly (``driver.RunState``).
 
 A checkpoint is an orbax ``CheckpointManager`` step (orbax writes it under a temporary name and
 commits it by rename, so a killed save leaves no readable half-checkpoint).  The neighbour
@@ -11,11 +12,12 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from . import neighbors
-from .integrate import Carry, RunState
+from .driver import Carry, RunState
 from .state import State
 
 _NB_STATIC = ("cutoff", "skin", "capacity", "bucket_capacity", "table_size", "tight_capacity",
@@ -52,8 +54,8 @@ def save(directory, run: RunState, extra: dict, keep=2) -> int:
     }
     if run.rows:
         arrays["rows"] = {k: np.concatenate([r[k] for r in run.rows]) for k in run.rows[0]}
-    if run.aux:
-        arrays["aux"] = run.aux
+    if c.aux is not None:   # the system's aux pytree, by leaf order (restored into a template)
+        arrays["aux"] = {f"leaf_{i:04d}": v for i, v in enumerate(jax.tree_util.tree_leaves(c.aux))}
     meta = {
         "next_stop": run.next_stop, "reallocations": run.reallocations,
         "wall_time_s": run.wall_time_s, "compile_time_s": run.compile_time_s,
@@ -82,8 +84,9 @@ def latest_step(directory):
         mgr.close()
 
 
-def restore(directory, step=None) -> tuple:
-    """(RunState, extra) of the checkpoint ``step`` (default: the newest)."""
+def restore(directory, step=None, aux=None) -> tuple:
+    """(RunState, extra) of the checkpoint ``step`` (default: the newest).  ``aux``: a template
+    of the system's aux pytree (``driver.System.initial``), None for the plain MPS system."""
     ocp = _ocp()
     mgr = _manager(directory)
     try:
@@ -99,8 +102,22 @@ def restore(directory, step=None) -> tuple:
     st = dict(meta["nbrs_static"])
     st["box_size"] = tuple(st["box_size"]) if st["box_size"] is not None else None
     nbrs = neighbors.NeighborList(**{k: jnp.asarray(a["nbrs"][k]) for k in _NB_ARRAYS}, md=None, **st)
-    carry = Carry(state=state, nbrs=nbrs, **{k: jnp.asarray(a["counters"][k]) for k in _COUNTERS})
+    carry = Carry(state=state, nbrs=nbrs, **{k: jnp.asarray(a["counters"][k]) for k in _COUNTERS},
+                  aux=_restore_aux(a.get("aux"), aux, directory))
     rows = [{k: np.asarray(v) for k, v in a["rows"].items()}] if "rows" in a else []
     run = RunState(carry, rows, int(meta["next_stop"]), int(meta["reallocations"]),
-                   float(meta["wall_time_s"]), float(meta["compile_time_s"]), a.get("aux"))
+                   float(meta["wall_time_s"]), float(meta["compile_time_s"]))
     return run, meta["extra"]
+
+
+def _restore_aux(saved, template, directory):
+    """The aux pytree: the saved leaves in the template's structure."""
+    n_saved = 0 if saved is None else len(saved)
+    leaves, treedef = jax.tree_util.tree_flatten(template)
+    if n_saved != len(leaves):
+        raise ValueError(f"resume: the checkpoint in {directory} holds {n_saved} aux arrays, the "
+                         f"scene's system {len(leaves)} (a checkpoint of another scene?)")
+    if template is None:
+        return None
+    return jax.tree_util.tree_unflatten(
+        treedef, [jnp.asarray(saved[f"leaf_{i:04d}"], l.dtype) for i, l in enumerate(leaves)])

@@ -10,9 +10,10 @@ from pathlib import Path
 
 import yaml
 
-
-class ConfigError(ValueError):
-    pass
+from .effects import BOUNDARY, EFFECTS, STRUCTURAL
+from .errors import ConfigError  # noqa: F401  (re-exported: mpsjax.config.ConfigError)
+from .scenes import SCENES
+from .scheme import Scheme, SchemeError
 
 
 # The schema: section -> key -> default.  ``None`` means "the scene decides".
@@ -233,9 +234,6 @@ def _num(cfg, key, lo=None, hi=None, lo_open=False, hi_open=False, allow_none=Fa
 
 
 def validate(cfg: dict) -> None:
-    from .scheme import Scheme, SchemeError
-    from .scenes import SCENES
-
     if cfg["scene"] is None:
         raise ConfigError(f"scene: missing (one of: {', '.join(sorted(SCENES))})")
     if cfg["scene"] not in SCENES:
@@ -303,7 +301,6 @@ def validate(cfg: dict) -> None:
     _num(cfg, "checkpoint.every_minutes", 0)
     _num(cfg, "checkpoint.keep", 1, integer=True)
     if cfg["effects"] is not None:
-        from .effects import BOUNDARY, EFFECTS, STRUCTURAL
         if not isinstance(cfg["effects"], list):
             raise ConfigError(f"effects: expected a list, got {cfg['effects']!r}")
         for e in cfg["effects"]:

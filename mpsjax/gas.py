@@ -31,11 +31,6 @@ import math
 import jax
 import jax.numpy as jnp
 
-from . import jaxcfd_compat
-from .config import ConfigError
-
-jaxcfd_compat.install()
-
 from jax_cfd.base import (
     advection,
     array_utils,
@@ -44,6 +39,11 @@ from jax_cfd.base import (
     fast_diagonalization,
     grids,
 )
+
+from . import jaxcfd_compat
+from .errors import ConfigError
+
+jaxcfd_compat.install()   # on jax-cfd's modules only (jax itself is left as it is)
 
 BOUNDARIES = ("periodic", "wall", "outflow")   # per axis; "wall"/"outflow" also per side
 SIDES = ("wall", "outflow")

@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import neighbors
+from .errors import ConfigError
 from .state import B_INTERNAL, DUMMY, FLUID, WALL, State
 
 
@@ -47,7 +48,6 @@ class Nozzle:
     layers: int = 4
 
     def __post_init__(self):
-        from .config import ConfigError
         if self.velocity <= 0:
             raise ConfigError(f"geometry.velocity: the jet velocity must be > 0, got {self.velocity!r}")
         if self.width < self.spacing:

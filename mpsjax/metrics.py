@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 import jax.numpy as jnp
 
+from .references import elliptical_drop, swirl_initial_pressure
 from .state import B_SURFACE, FLUID
 
 
@@ -111,7 +112,6 @@ def hydrostatic_error(p_bottom, density, gravity, depth):
 def swirl_initial_pressure_error(position, pressure, length, omega, density, mask=None):
     """Relative L2 error of an initial swirl pressure field against the exact solution of
     lap p = 2 rho omega^2, p = 0 on the square (references.swirl_initial_pressure)."""
-    from .references import swirl_initial_pressure
     x = np.asarray(position, float)
     p = np.asarray(pressure, float)
     if mask is not None:
@@ -123,6 +123,5 @@ def swirl_initial_pressure_error(position, pressure, length, omega, density, mas
 def elliptical_drop_error(t, semi_major, semi_minor, radius=1.0, strain_rate=100.0):
     """Relative errors (a, b) of the drop's semi-axes against Monaghan's (1994) ODE solution
     (references.elliptical_drop)."""
-    from .references import elliptical_drop
     a, b = elliptical_drop(float(t), radius, strain_rate)
     return abs(float(semi_major) - a) / a, abs(float(semi_minor) - b) / b

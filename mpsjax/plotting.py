@@ -6,7 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-_DIAGNOSTICS = ("dt", "cg_iterations", "cg_residual", "u_max", "p_abs_max", "n_ratio_max")
+from .io import atomic_path
+from .rows import DIAGNOSTICS as _DIAGNOSTICS
 
 
 def read_probes(path) -> dict:
@@ -66,7 +67,6 @@ def plot_probes(rows, path=None, exact=None, reference=None, title=None):
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     if path is not None:
-        from .io import atomic_path
         with atomic_path(path) as tmp:
             fig.savefig(tmp, dpi=90, format="png")
         plt.close(fig)

@@ -1,19 +1,41 @@
 """Scene builders: initial particles, the effects a scene needs, its scales and its probes.
 
-Each scene is a ``Scene`` record; ``SCENES[name].build(cfg)`` returns a ``SceneData``.
+Each scene is a ``Scene`` record; ``SCENES[name].builder(cfg, scene)`` returns a ``SceneData``.
 Geometry keys live in the config's ``geometry:`` section and are checked by ``Scene.check``.
+Every probe is called ``f(view, n0, idx) -> scalar`` (jittable): ``view`` is the particle State
+(the jet scenes: the ``coupling.CoupledState``), ``idx`` the neighbour indices of the step.
 """
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
-from typing import Callable, Dict, Tuple
+from typing import Callable, Dict, Optional, Tuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .config import ConfigError
-from .state import DUMMY, FLUID, WALL
+from . import gas as gas_mod
+from . import operators as op
+from . import transfer
+from .coupling import CouplingConfig, liquid_fraction
+from .effects import STRUCTURAL
+from .errors import ConfigError
+from .inflow import Nozzle
+from .references import elliptical_drop
+from .state import DUMMY, FLUID, WALL, State
+
+
+@dataclasses.dataclass(frozen=True)
+class JetSetup:
+    """What a jet scene adds to its particles: the active mask (the inflow's inactive slots),
+    the nozzle, the gas box and the coupling settings."""
+
+    active: np.ndarray
+    nozzle: Nozzle
+    gas: gas_mod.GasConfig
+    coupling: CouplingConfig
 
 
 @dataclasses.dataclass
@@ -23,9 +45,14 @@ class SceneData:
     kind: np.ndarray
     velocity_scale: float           # U: divergence threshold, default c_s
     pressure_scale: float           # P: divergence threshold
-    probes: Dict[str, Callable]     # name -> f(state, n0) -> scalar (jittable)
+    probes: Dict[str, Callable]     # name -> f(view, n0, idx) -> scalar (jittable)
     exact: Dict[str, float]         # exact/reference values the tests and reports use
-    extra: dict | None = None       # gas scenes: active slots, nozzle, gas box (coupling.build_jet)
+    extra: Optional[JetSetup] = None   # jet scenes: active slots, nozzle, gas box, coupling
+
+    @property
+    def active(self):
+        """The initial active mask (None: every particle)."""
+        return None if self.extra is None else self.extra.active
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,7 +68,6 @@ class Scene:
     def check(self, cfg):
         for k, v in cfg["geometry"].items():
             if k not in self.geometry:
-                import difflib
                 m = difflib.get_close_matches(k, list(self.geometry), n=1)
                 hint = f" (did you mean '{m[0]}'?)" if m else ""
                 raise ConfigError(f"geometry.{k}: unknown key for scene {self.name}{hint}")
@@ -54,7 +80,6 @@ class Scene:
         if g is not None and len(g) != self.dim:
             raise ConfigError(f"gravity: scene {self.name} is {self.dim}D, got {len(g)} components")
         effects = cfg["effects"] if cfg["effects"] is not None else list(self.effects)
-        from .effects import STRUCTURAL
         for e in STRUCTURAL:   # walls, gas, inflow: part of the scene's geometry
             if e in effects and e not in self.effects:
                 raise ConfigError(f"effects: scene {self.name} is not built with {e!r}, so it cannot be used")
@@ -121,7 +146,7 @@ def _nearest(pos, point, kind=None, k=1):
 
 
 def _probe_particle(i):
-    return (lambda s, n0: s.pressure[i]), (lambda s, n0: s.number_density[i] / n0)
+    return (lambda s, n0, idx: s.pressure[i]), (lambda s, n0, idx: s.number_density[i] / n0)
 
 
 def _semi_axes(s, n0):
@@ -173,11 +198,10 @@ def build_drop(cfg, scene: Scene):
     pts = lattice([-m * l0] * 2, [m * l0] * 2, l0)
     pos = pts[np.linalg.norm(pts, axis=1) <= R * (1 + 1e-12)]
     vel = np.stack([A * pos[:, 0], -A * pos[:, 1]], 1)
-    from .references import elliptical_drop
     t_end = scene.setting(cfg, "time.t_end")
     a, b = elliptical_drop(t_end, R, A)
-    probes = {"semi_major": lambda s, n0: _semi_axes(s, n0)[0],
-              "semi_minor": lambda s, n0: _semi_axes(s, n0)[1]}
+    probes = {"semi_major": lambda s, n0, idx: _semi_axes(s, n0)[0],
+              "semi_minor": lambda s, n0, idx: _semi_axes(s, n0)[1]}
     return SceneData(pos, vel, np.full(len(pos), FLUID), A * R, cfg["fluid"]["density"] * (A * R) ** 2,
                      probes, {"semi_major_end": a, "semi_minor_end": b})
 
@@ -187,8 +211,7 @@ def build_tank(cfg, scene: Scene):
     g = scene.geom(cfg)
     d = scene.dim
     l0 = scene.setting(cfg, "particles.spacing")
-    layers = 1 + int(math.ceil(max(cfg["particles"]["re_number_density"],
-                                   cfg["particles"]["re_laplacian"]) - 1e-9))
+    layers = wall_layers(cfg)
     rho = cfg["fluid"]["density"]
     grav = scene.setting(cfg, "gravity")
     gmag = float(np.linalg.norm(grav))
@@ -198,7 +221,7 @@ def build_tank(cfg, scene: Scene):
         H = g["column_height"]
         pos, kind = tank(interior, fluid_hi, l0, layers)
 
-        def front(s, n0):
+        def front(s, n0, idx):
             m = s.active & (s.kind == FLUID)
             return jnp.max(jnp.where(m, s.position[:, 0], -jnp.inf)) + 0.5 * l0
 
@@ -214,7 +237,7 @@ def build_tank(cfg, scene: Scene):
                           & (kind != DUMMY))[0]
         near = jnp.asarray(near)
 
-        def p_bottom(s, n0):
+        def p_bottom(s, n0, idx):
             return jnp.mean(s.pressure[near])
 
         probes = {"p_bottom": p_bottom}
@@ -224,10 +247,132 @@ def build_tank(cfg, scene: Scene):
     return SceneData(pos, vel, kind, U, rho * max(gmag, 1e-12) * H, probes, exact)
 
 
+def wall_layers(cfg) -> int:
+    """Wall + dummy layers of a scene's walls: one WALL layer and enough DUMMY layers that
+    every wall particle sees a full kernel support (r_e = the larger re ratio times l0)."""
+    return 1 + int(math.ceil(max(cfg["particles"]["re_number_density"],
+                                 cfg["particles"]["re_laplacian"]) - 1e-9))
+
+
 def build_jet(cfg, scene: Scene):
-    """Liquid jet into still gas (paper sec. 4.3): mpsjax.coupling.build_jet."""
-    from .coupling import build_jet as build
-    return build(cfg, scene)
+    """Liquid jet into still gas (paper sec. 4.3; ``jet2d``, ``jet3d``): a nozzle channel along
+    +x (exit at x = 0, opening ``geometry.width``, fluid moving at ``geometry.velocity``), the
+    preallocated inactive slots for the inflow and the gas box (``SceneData.extra``: a
+    JetSetup).  The probes see the ``coupling.CoupledState``: see ``jet_probes``."""
+    g = scene.geom(cfg)
+    d = scene.dim
+    l0 = float(scene.setting(cfg, "particles.spacing"))
+    t_end = float(scene.setting(cfg, "time.t_end"))
+    re = max(cfg["particles"]["re_number_density"], cfg["particles"]["re_laplacian"]) * l0
+    layers = wall_layers(cfg)
+    nz = Nozzle(dim=d, axis=0, exit=0.0, centre=(0.0,) * (d - 1), width=g["width"],
+                length=max(g["channel_length"], re), velocity=g["velocity"], spacing=l0,
+                layers=layers)
+    pos, vel, kind, active = nz.particles(nz.slots_for(t_end))
+    gcfg = _jet_gas(cfg["gas"], g, d, nz.inlet - layers * l0 - 2e-4)
+    rho = cfg["fluid"]["density"]
+    probes = jet_probes(nz, gcfg, l0, re, rho)
+    return SceneData(pos, vel, kind, nz.velocity, rho * nz.velocity ** 2, probes,
+                     {"velocity": nz.velocity, "injection_rate": nz.rate()},
+                     extra=JetSetup(active, nz, gcfg, CouplingConfig(**cfg["coupling"])))
+
+
+def _jet_gas(gs, g, d, upstream) -> gas_mod.GasConfig:
+    """The jet's gas box from the config's ``gas:`` section: from ``upstream`` (behind the
+    nozzle's inlet) to geometry.box_length along the jet, box_height across."""
+    per_mm = gs["cells_per_mm"]
+    lengths = [g["box_length"] - upstream] + [g["box_height"]] * (d - 1)
+    shape = tuple(max(8, round(L * 1e3 * per_mm)) for L in lengths)
+    domain = ((upstream, g["box_length"]),) + ((-0.5 * g["box_height"], 0.5 * g["box_height"]),) * (d - 1)
+    # gas.boundaries: gas.GasConfig boundaries per axis (the jet yamls open every side,
+    # pressure outflow: docs/two_phase.md); default a periodic jet axis and walls across, with
+    # the sponge (gas.sponge_cells, gas.sponge_rate) at the far end, which only a periodic axis gets
+    bnd = gs["boundaries"] or ["periodic"] + ["wall"] * (d - 1)
+    bnd = tuple(tuple(b) if isinstance(b, list) else b for b in bnd)
+    sponge_cells = min(int(gs["sponge_cells"]), shape[0] // 2)
+    sponge = bnd[0] == "periodic" and sponge_cells > 0 and gs["sponge_rate"] > 0
+    return gas_mod.GasConfig(shape=shape, domain=domain, boundaries=bnd,
+                             density=gs["density"], viscosity=gs["viscosity"],
+                             courant=gs["courant"], viscous_number=gs["viscous_number"],
+                             max_substeps=int(gs["max_substeps"]),
+                             ib_iterations=int(gs["ib_iterations"]),
+                             reference_pressure=float(gs["reference_pressure"]),
+                             sponge=((0, "upper", sponge_cells, gs["sponge_rate"]),)
+                             if sponge else ())
+
+
+def clusters(state: State, idx, radius, far):
+    """(label, root) of the connected components of the fluid particles, two particles linked
+    when closer than ``radius``: label propagation (each label the minimum over the linked
+    neighbours, with pointer jumping) until nothing changes."""
+    n = state.position.shape[0]
+    fluid = state.active & (state.kind == FLUID)
+    pr = op.pairs(state.position, idx, state.active, far)
+    link = pr.valid & (pr.r < radius) & fluid[:, None] & fluid[pr.j]
+    ids = jnp.arange(n)
+    lab0 = jnp.where(fluid, ids, n)
+
+    def body(c):
+        lab, _ = c
+        m = jnp.minimum(lab, jnp.min(jnp.where(link, lab[pr.j], n), axis=1))
+        m = jnp.where(fluid, m[jnp.minimum(m, n - 1)], n)          # pointer jumping
+        return m, jnp.any(m != lab)
+
+    lab, _ = jax.lax.while_loop(lambda c: c[1], body, (lab0, jnp.asarray(True)))
+    return lab, fluid & (lab == ids)
+
+
+def jet_probes(nozzle, gcfg, l0, re, rho_l):
+    """The jet probes, each f(CoupledState, n0, idx) -> scalar:
+    penetration: furthest liquid from the exit along the jet, max (x - x_exit) + l0/2 (0 at
+    t = 0); n_droplets: connected liquid clusters (links closer than r_e) not attached to the
+    nozzle (no particle inside the channel); gas_speed_max: largest gas speed at the centres
+    of the gas cells (liquid volume fraction < 0.5, outside the nozzle opening upstream of the
+    exit; face values averaged to the centres); momentum_liquid, momentum_gas: along the jet
+    axis (``total_momentum``)."""
+    ax, far = nozzle.axis, 10.0 * re
+    vp = l0 ** nozzle.dim
+
+    def penetration(cs, n0, idx):
+        st = cs.liquid
+        f = st.active & (st.kind == FLUID)
+        return jnp.maximum(jnp.max(jnp.where(f, st.position[:, ax], -jnp.inf)) - nozzle.exit
+                           + 0.5 * l0, 0.0)
+
+    def n_droplets(cs, n0, idx):
+        st = cs.liquid
+        lab, root = clusters(st, idx, re, far)
+        n = st.position.shape[0]
+        inside = st.active & (st.kind == FLUID) & (st.position[:, ax] < nozzle.exit)
+        attached = jnp.zeros(n + 1, bool).at[lab].max(inside)[:n]
+        return jnp.sum(root & ~attached).astype(st.position.dtype)
+
+    centres = gas_mod.cell_coordinates(gcfg)
+    in_nozzle = centres[ax] < nozzle.exit    # upstream of the exit plane: nozzle body and
+    for a in nozzle.lateral_axes:            # channel, where the grid gas is fictitious
+        in_nozzle = in_nozzle & (jnp.abs(centres[a]) < 0.5 * nozzle.width)
+
+    def gas_speed_max(cs, n0, idx):
+        # over the gas outside the liquid: not where the liquid covers a cell (volume fraction
+        # >= 0.5) and not inside the nozzle opening upstream of the exit
+        st = cs.liquid
+        f = st.active & (st.kind == FLUID)
+        frac = liquid_fraction(gcfg, st, vp)
+        speed2 = jnp.sum(gas_mod.cell_velocity(gcfg, cs.gas) ** 2, axis=-1)
+        gas = (frac < 0.5) & ~in_nozzle
+        return jnp.sqrt(jnp.max(jnp.where(gas, speed2, 0.0)))
+
+    def momentum_liquid(cs, n0, idx):
+        st = cs.liquid
+        f = st.active & (st.kind == FLUID)
+        return rho_l * vp * jnp.sum(jnp.where(f, st.velocity[:, ax], 0.0))
+
+    def momentum_gas(cs, n0, idx):
+        return gas_mod.momentum(gcfg, cs.gas)[ax]
+
+    return {"penetration": penetration, "n_droplets": n_droplets, "gas_speed_max": gas_speed_max,
+            "momentum_liquid": momentum_liquid, "momentum_gas": momentum_gas}
+
 
 
 def _scene(name, dim, summary, geometry, defaults, effects, builder):

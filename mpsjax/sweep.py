@@ -18,25 +18,23 @@ from __future__ import annotations
 import copy
 import csv
 import dataclasses
-import inspect
 import io
 import itertools
 import json
-import math
-import os
 import sys
-import time
 from pathlib import Path
 from typing import Dict, List
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import yaml
 
-from . import neighbors
+from . import driver, neighbors
+from .api import build
 from .config import ConfigError, apply_set, load_config, validate
-from .integrate import (DONE, REASONS, REDO_OVERFLOW, REDO_SKIN, RUNNING, Limits, init_carry,
-                        make_chunk)
+from .io import atomic_write_text
+from .rows import merge
 
 
 def parse_param(text: str):
@@ -84,7 +82,6 @@ def member_configs(cfg, combos):
 
 def build_members(cfgs):
     """Built objects of the members; ConfigError if a swept setting changes the compiled model."""
-    from .api import build
     bs = [build(c) for c in cfgs]
     b0 = bs[0]
     if b0.config["neighbors"]["backend"] != "hash":
@@ -157,12 +154,11 @@ def _sharding(n_members):
 
 def run_batch(members, max_reallocations=20, log=None, size=None, cache=None):
     """Run built members (same model) as one vmapped batch of ``size`` members (padded with
-    copies of the last); returns (results, info).  ``cache`` (a dict) keeps the compiled batch
-    between calls, so batches of one sweep compile once."""
+    copies of the last) through ``driver.run_loop``; returns (results, info).  ``cache`` (a
+    dict) keeps the vmapped chunk between calls, so batches of one sweep compile once."""
     b0 = members[0]
     cfg0 = b0.config
-    model, probes = b0.model, b0.probes
-    length = int(cfg0["time"]["chunk"])
+    model = b0.model
     skin = cfg0["neighbors"]["skin"] * model.spacing
     factor = cfg0["neighbors"]["capacity_factor"]
     sharding, n_dev = _sharding(len(members))
@@ -171,99 +167,69 @@ def run_batch(members, max_reallocations=20, log=None, size=None, cache=None):
     members = list(members) + [members[-1]] * pad  # padded with copies, dropped at the end
     nb = len(members)
     dtype = b0.state.position.dtype
-
-    def member_chunk(params, carry, lim):
-        chunk = make_chunk(model, Limits(*lim), probes, length)
-        if _takes_target(chunk):
-            return chunk(params, carry, lim[0])
-        return chunk(params, carry)
-
     cache = {} if cache is None else cache
-    vchunk = cache.setdefault("vchunk", jax.jit(jax.vmap(member_chunk)))
-    compiled = cache.setdefault("compiled", {})
+    if "vchunk" not in cache:
+        system, rule = driver.mps_system(model, b0.probes), driver.courant_rule(model)
+        length = int(cfg0["time"]["chunk"])
+
+        def member_chunk(params, carry, lim):
+            return driver.make_chunk(system, rule, driver.Limits(*lim), length)(params, carry, lim[0])
+
+        cache["vchunk"] = jax.jit(jax.vmap(member_chunk))
     params = _stack([b.params for b in members])
     lims = tuple(jnp.asarray([getattr(b.limits, f) for b in members], dtype)
                  for f in ("t_end", "pressure_max", "velocity_max", "n_ratio_max"))
     states = [b.state for b in members]
-    carry = _stack([init_carry(s, n) for s, n in zip(states, _lists(states, model, skin, factor))])
-    if sharding is not None:
-        params, carry, lims = jax.device_put((params, carry, lims), sharding)
-    rows: List[list] = [[] for _ in range(nb)]
-    compile_time = 0.0
-    reallocs = 0
-    t0 = time.perf_counter()
-    failed = np.zeros(nb, bool)
-    while True:
-        key = (nb, carry.nbrs.capacity, carry.nbrs.bucket_capacity, carry.nbrs.skin,
-               carry.nbrs.tight_capacity, carry.nbrs.table_size)
-        if key not in compiled:
-            tc = time.perf_counter()
-            compiled[key] = vchunk.lower(params, carry, lims).compile()
-            compile_time += time.perf_counter() - tc
-        new, (out, ran) = compiled[key](params, carry, lims)
-        codes = np.asarray(new.code)
-        redo = np.isin(codes, (REDO_OVERFLOW, REDO_SKIN))
-        if redo.any():
-            reallocs += 1
-            if reallocs > max_reallocations:
-                failed = (np.asarray(carry.code) == RUNNING)
-                break
-            old = [_unstack(carry.state, i) for i in range(nb)]
-            grown = [_unstack(new.nbrs, i) for i in range(nb)]
-            if (codes == REDO_OVERFLOW).any():
-                need = (max(max(int(g.max_count), g.capacity) for g in grown),
-                        max(max(int(g.max_bucket), g.bucket_capacity) for g in grown),
-                        max(g.tight_capacity for g in grown))
-                caps = tuple(math.ceil(1.5 * c) for c in need)
-                nbs = _lists(old, model, carry.nbrs.skin, factor, caps)
-            else:
-                nbs = _lists(old, model, 1.5 * carry.nbrs.skin, factor)
-            if log:
-                log(f"sweep: neighbour list {'overflow' if (codes == REDO_OVERFLOW).any() else 'skin'}"
-                    f" in member(s) {np.nonzero(redo)[0].tolist()}: chunk redone with larger lists")
-            carry = dataclasses.replace(carry, nbrs=_stack(nbs))
-            if sharding is not None:
-                carry = jax.device_put(carry, sharding)
-            continue
-        ran = np.asarray(ran)
-        out = {k: np.asarray(v) for k, v in out.items()}
-        for i in range(nb):
-            rows[i].append({k: v[i][ran[i]] for k, v in out.items()})
-        carry = new
-        if log:
-            log(f"sweep: {int(np.sum(codes == RUNNING))} of {nb} members running, t = "
-                f"{float(np.max(np.asarray(carry.state.time))):.4g} s (furthest member)")
-        if not (codes == RUNNING).any():
-            break
-    wall = time.perf_counter() - t0
-    results = []
-    codes = np.asarray(carry.code)
-    for i in range(nb - pad):
-        r = rows[i]
-        merged = {k: np.concatenate([x[k] for x in r]) for k in r[0]} if r else {}
-        c = int(codes[i])
-        if failed[i]:
-            status, reason = "failed", "neighbour list kept overflowing"
-        elif c == DONE:
-            status, reason = "completed", ""
-        else:
-            status, reason = "diverged", REASONS.get(c, f"code {c}")
-        results.append(MemberResult(
-            status=status, reason=reason, t_reached=float(carry.state.time[i]),
-            steps=int(carry.steps[i]), max_abs_pressure=float(carry.p_absmax[i]),
-            cg_iterations_max=int(carry.cg_max[i]), rows=merged,
-            final_state=_unstack(carry.state, i)))
-    info = dict(wall_time_s=wall - compile_time, compile_time_s=compile_time,
-                total_time_s=wall, reallocations=reallocs, padded=pad, members=nb - pad,
-                devices=len(carry.state.position.sharding.device_set))
+    carry = _stack([driver.init_carry(s, n) for s, n in zip(states, _lists(states, model, skin, factor))])
+    put = None if sharding is None else (lambda tree: jax.device_put(tree, sharding))
+    if put is not None:
+        params, carry, lims = put((params, carry, lims))
+    run = driver.RunState(carry, [], 0)
+    hooks = driver.Hooks(log=log and (lambda s: log(f"sweep: {s}")),
+                         progress=log and (lambda c, rows: log(
+                             f"sweep: {int(np.sum(np.asarray(c.code) == driver.RUNNING))} of {nb} "
+                             f"members running, t = {float(np.max(np.asarray(c.state.time))):.4g} s"
+                             " (furthest member)")))
+    run, ending = driver.run_loop(cache["vchunk"], params, run, [lims],
+                                  _batch_regrow(model, factor), hooks, max_reallocations, put,
+                                  cache.setdefault("compiled", {}))
+    results = [_member(run, i, ending) for i in range(nb - pad)]
+    info = dict(wall_time_s=run.wall_time_s, compile_time_s=run.compile_time_s,
+                total_time_s=run.wall_time_s + run.compile_time_s,
+                reallocations=run.reallocations, padded=pad, members=nb - pad,
+                devices=len(run.carry.state.position.sharding.device_set))
     return results, info
 
 
-def _takes_target(chunk):
-    try:
-        return len(inspect.signature(chunk).parameters) == 3
-    except (TypeError, ValueError):
-        return False
+def _batch_regrow(model, factor):
+    """``regrow(old, new)`` of a batch: every member's list grown by ``neighbors.grow`` (or a
+    1.5 x skin after r* left it), then all of them allocated at the largest capacities."""
+    def f(old, new):
+        n = old.code.shape[0]
+        olds = [_unstack(old.state, i) for i in range(n)]
+        if (np.asarray(new.code) == driver.REDO_OVERFLOW).any():
+            grown = [neighbors.grow(_unstack(new.nbrs, i), s.position, s.active,
+                                    tight=not bool(new.nbrs.overflow[i]))
+                     for i, s in enumerate(olds)]
+            caps = tuple(max(getattr(g, k) for g in grown)
+                         for k in ("capacity", "bucket_capacity", "tight_capacity"))
+            nbs = _lists(olds, model, old.nbrs.skin, factor, caps)
+        else:
+            nbs = _lists(olds, model, 1.5 * old.nbrs.skin, factor)
+        return dataclasses.replace(old, nbrs=_stack(nbs))
+    return f
+
+
+def _member(run, i, ending):
+    """Member i's MemberResult of a finished batch run."""
+    c = run.carry
+    code = int(np.asarray(c.code)[i])
+    failed = ending is not None and code == driver.RUNNING
+    status, reason = ending if failed else driver.status_of(code)
+    return MemberResult(
+        status=status, reason=reason, t_reached=float(c.state.time[i]), steps=int(c.steps[i]),
+        max_abs_pressure=float(c.p_absmax[i]), cg_iterations_max=int(c.cg_max[i]),
+        rows=merge([r[i] for r in run.rows]), final_state=_unstack(c.state, i))
 
 
 def sweep(cfg, specs, out_dir=None, log=None):
@@ -308,21 +274,14 @@ def write_outputs(out_dir, cfg, table, info, keys):
     w.writerow(cols)
     for r in table:
         w.writerow([repr(v) if isinstance(v, float) else v for v in (r[c] for c in cols)])
-    _atomic(out / "sweep.csv", buf.getvalue())
-    _atomic(out / "sweep.json", json.dumps(info, indent=2))
-    import yaml
-    _atomic(out / "config.yaml", yaml.safe_dump(cfg, sort_keys=False))
+    atomic_write_text(out / "sweep.csv", buf.getvalue())
+    atomic_write_text(out / "sweep.json", json.dumps(info, indent=2))
+    atomic_write_text(out / "config.yaml", yaml.safe_dump(cfg, sort_keys=False))
     metrics = cfg["sweep"]["metrics"] or ["max_abs_pressure"] + [c for c in cols if c.startswith("final_")][:1]
     for m in metrics:
         if m not in cols:
             raise ConfigError(f"sweep.metrics: unknown column {m!r} (one of: {', '.join(cols)})")
     _plot(out / "sweep.png", table, keys, metrics)
-
-
-def _atomic(path: Path, text: str):
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _plot(path, table, keys, metrics):

@@ -1,5 +1,5 @@
-"""The jet2d scene run by the coupled driver (mpsjax.coupling.simulate_coupled via
-mpsjax.simulate): completed to a short t_end, penetration ~ u t, gas entrained along the jet,
+"""The jet2d scene run by the driver with the coupled system (mpsjax.coupling.coupled_system
+via mpsjax.simulate): completed to a short t_end, penetration ~ u t, gas entrained along the jet,
 probes in probes.csv; the droplet counter on a synthetic state."""
 import csv
 import dataclasses
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import mpsjax
-from mpsjax import coupling, gas, inflow, neighbors
+from mpsjax import coupling, gas, inflow, neighbors, scenes
 from mpsjax.config import ConfigError
 from mpsjax.state import FLUID, make_state
 
@@ -25,8 +25,7 @@ def test_jet2d_runs_entrains_gas_and_penetrates_at_u_t(tmp_path):
     assert tuple(b.probes) == tuple(PROBES)
     n_active0 = int(jnp.sum(b.state.active))
     assert n_active0 < b.state.n                       # slots preallocated, inactive
-    final = {}
-    res = mpsjax.simulate(b, on_coupled=lambda cs: final.update(cs=cs))
+    res = mpsjax.simulate(b)
     assert res.status == "completed", res.reason
     u = b.scene.exact["velocity"]
     t, pen = res.rows["time"], res.rows["penetration"]
@@ -41,12 +40,12 @@ def test_jet2d_runs_entrains_gas_and_penetrates_at_u_t(tmp_path):
     # the next cell out on average (2.4 m/s measured; -0.56 m/s in the former periodic box,
     # where every cross-section carried exactly the jet's volume flux -- docs/two_phase.md);
     # the gas gained momentum along x.
-    cs = final["cs"]
-    gcfg = b.scene.extra["gas"]
+    cs = res.run.carry.aux     # the final gas (and inflow) state
+    gcfg = b.scene.extra.gas
     h = gcfg.step[1]
     x, y = (np.asarray(a) for a in gas.face_coordinates(gcfg, 0))
     ux_all = np.asarray(cs.gas.velocity[0])
-    half = 0.5 * b.scene.extra["nozzle"].width
+    half = 0.5 * b.scene.extra.nozzle.width
     tip = float(pen[-1])
     beside = (np.abs(y) > half) & (np.abs(y) < half + h) & (x > h) & (x < tip - h)
     ahead = (np.abs(y) < half) & (x > tip + h) & (x < tip + 4 * h)
@@ -77,13 +76,13 @@ def test_droplet_count():
     x = np.concatenate([column, blob1, blob2])
     st = make_state(x, 0 * x, np.full(len(x), FLUID), jnp.float64)
     nb = neighbors.allocate(st.position, st.active, 2.1 * l0, 0.0)
-    _, root = jax.jit(coupling.clusters, static_argnums=(2, 3))(st, nb.idx, 2.1 * l0, 1.0)
+    _, root = jax.jit(scenes.clusters, static_argnums=(2, 3))(st, nb.idx, 2.1 * l0, 1.0)
     assert int(jnp.sum(root)) == 3
     nz = inflow.Nozzle(dim=2, axis=0, exit=0.0, centre=(0.0,), width=3 * l0,
                               length=3 * l0, velocity=1.0, spacing=l0)
     gcfg = gas.GasConfig(shape=(8, 8), domain=((-0.01, 0.03), (-0.01, 0.01)),
                          boundaries=("periodic", "wall"))
-    probes = coupling.jet_probes(nz, gcfg, l0, 2.1 * l0, 1000.0)
+    probes = scenes.jet_probes(nz, gcfg, l0, 2.1 * l0, 1000.0)
     cs = coupling.CoupledState(liquid=st, gas=gas.make_gas_state(gcfg))
     count, pen = jax.jit(lambda c, i: (probes["n_droplets"](c, 1.0, i),
                                        probes["penetration"](c, 1.0, i)))(cs, nb.idx)
@@ -107,14 +106,14 @@ def test_gas_section_configures_the_gas_and_coupling():
     b = mpsjax.build(mpsjax.load_config("configs/jet2d.yaml", overrides=[
         "gas.cells_per_mm=8", "gas.density=2.4", "gas.courant=0.3",
         "gas.boundaries=[periodic, wall]", "coupling.alpha_large=0.7", "coupling.free_ratio=0.2"]))
-    g0, g = base["gas"], b.scene.extra["gas"]
+    g0, g = base.gas, b.scene.extra.gas
     assert all(abs(2 * n - n0) <= 1 for n, n0 in zip(g.shape, g0.shape)), (g.shape, g0.shape)
     assert (g.density, g.courant, g.boundaries) == (2.4, 0.3, ("periodic", "wall"))
     assert g.sponge and not g0.sponge            # the sponge goes with a periodic jet axis
-    assert b.scene.extra["coupling"] == coupling.CouplingConfig(alpha_large=0.7, free_ratio=0.2)
+    assert b.scene.extra.coupling == coupling.CouplingConfig(alpha_large=0.7, free_ratio=0.2)
     with pytest.warns(FutureWarning, match="geometry.gas_density is deprecated: use gas.density"):
         cfg = mpsjax.load_config("configs/jet2d.yaml", overrides=["geometry.gas_density=2.4"])
-    assert mpsjax.build(cfg).scene.extra["gas"] == dataclasses.replace(g0, density=2.4)
+    assert mpsjax.build(cfg).scene.extra.gas == dataclasses.replace(g0, density=2.4)
     for ov, msg in ((["gas.density=3", "geometry.gas_density=2.4"], "conflicts with gas.density"),
                     (["gas.boundaries=[outflow]"], "gas.boundaries: expected a list of 2"),
                     (["gas.boundaries=[outflow, sideways]"], "gas.boundaries"),
@@ -131,8 +130,8 @@ def test_jet3d_builds_square_nozzle():
     """jet3d (the paper's set-up) builds: a 10 x 10 particle square opening, walls on both
     lateral axes around it, inactive slots for the inflow to t_end, a 3D gas box."""
     b = mpsjax.build(mpsjax.load_config("configs/jet3d.yaml"))
-    nz = b.scene.extra["nozzle"]
-    assert nz.per_layer == 100 and b.scene.extra["gas"].dim == 3
+    nz = b.scene.extra.nozzle
+    assert nz.per_layer == 100 and b.scene.extra.gas.dim == 3
     x = np.asarray(b.state.position)
     kind, act = np.asarray(b.state.kind), np.asarray(b.state.active)
     fluid = act & (kind == FLUID)
@@ -148,7 +147,7 @@ def test_gas_fields_written_for_paraview(tmp_path):
     from vtk.util import numpy_support as ns
     cfg = mpsjax.load_config("configs/jet2d.yaml")
     b = mpsjax.build(cfg)
-    gcfg = b.scene.extra["gas"]
+    gcfg = b.scene.extra.gas
     rng = np.random.default_rng(0)
     vel = tuple(rng.normal(size=gcfg.shape) for _ in range(gcfg.dim))
     gs = gas.make_gas_state(gcfg, vel).replace(pressure=jnp.asarray(rng.normal(size=gcfg.shape)))
@@ -181,9 +180,9 @@ def test_gradient_with_inflow_matches_finite_differences():
         "geometry.width=2.5e-4", "geometry.channel_length=1.5e-4", "pressure.tolerance=1e-12"])
     b = mpsjax.build(cfg)
     model, extra = b.model, b.scene.extra
-    nz, gcfg = extra["nozzle"], extra["gas"]
+    nz, gcfg = extra.nozzle, extra.gas
     n0 = model.lc_n.n0
-    st = b.state.replace(active=jnp.asarray(extra["active"]) & b.state.active)
+    st = b.state.replace(active=jnp.asarray(extra.active) & b.state.active)
     st = st.replace(number_density=jnp.where(st.active, st.number_density, n0),
                     n_init=jnp.where(st.active, st.n_init, n0))
     cs = coupling.CoupledState(liquid=st, gas=gas.make_gas_state(gcfg))

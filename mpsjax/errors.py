@@ -1,0 +1,11 @@
+"""The package's exceptions, in a module of their own so that every layer can raise them
+without importing the config or the drivers."""
+
+
+class ConfigError(ValueError):
+    """A bad setting: the one-line message names the key and the problem."""
+
+
+class RolloutError(RuntimeError):
+    """A rollout that cannot be used: unconverged pressure solve, non-finite values, or a
+    neighbour list that kept overflowing."""
