@@ -30,7 +30,6 @@ import hashlib
 import io
 import json
 import math
-import os
 import sys
 import time
 from pathlib import Path
@@ -39,9 +38,13 @@ from typing import Dict
 import jax
 import jax.numpy as jnp
 import numpy as np
+import yaml
 
 from . import neighbors
+from . import references
 from . import rollout as ro
+from .api import build, simulate
+from .io import atomic_write_text as _atomic
 from .config import DEFAULTS, ConfigError, apply_set, load_config, validate
 from .scenes import SCENES
 
@@ -134,7 +137,6 @@ def reference_series(cfg):
         if not isinstance(truth, dict) or not truth:
             raise ConfigError("calibration.truth: reference 'run' needs a mapping {setting key: "
                               "value} for the twin run")
-        from .api import build, simulate
         tcfg = _with_settings(cfg, truth)
         res = simulate(build(tcfg))
         if res.status != "completed":
@@ -142,7 +144,6 @@ def reference_series(cfg):
         return np.asarray(res.rows["time"]), np.asarray(res.rows[probe]), f"twin run with {truth}"
     if ref.startswith("vof:"):
         name = ref[4:]
-        from . import references
         if not hasattr(references, "load"):
             raise ConfigError("calibration.reference: VOF references are not available "
                               "(mpsjax.references.load is missing)")
@@ -236,7 +237,6 @@ class Problem:
 def make_problem(cfg) -> Problem:
     """Build the calibration problem of a resolved config (runs the schedule's forward run and,
     for reference 'run', the twin run)."""
-    from .api import build, simulate
     _check_section(cfg)
     b = build(cfg)
     probe = cfg["calibration"]["probe"]
@@ -375,7 +375,6 @@ def parse_parameters(cfg, built=None):
         init = s.get("initial")
         if init is None:
             if built is None:
-                from .api import build
                 built = build(cfg)
             init = config_values(cfg, built, [key])[key]
         for name, v in (("initial", init), ("lower", lo), ("upper", hi)):
@@ -399,12 +398,6 @@ def _digest(cfg):
 def ac_pairs_max(rows):
     """Most approaching fluid pairs closer than distance_ratio l0 in one step of a rollout."""
     return int(np.max(np.asarray(rows["ac_pairs"])))
-
-
-def _atomic(path: Path, text: str):
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _make_optimizer(cal):
@@ -490,10 +483,20 @@ def _fit(cfg, out, out_dir, prob, mngr, log):
     wall = time.perf_counter() - t0
     _write_history(out / "history.csv", history, keys)
     init_vals = {k: spec[k][0] for k in keys}
+    j0, rows0 = prob.loss(init_vals)
+    result = _summary(cfg, prob, history, keys, init_vals, j0, rows, resumed, wall)
+    _atomic(out / "calibration.json", json.dumps(result, indent=2))
+    _atomic(out / "config.yaml", yaml.safe_dump(cfg, sort_keys=False))
+    _plot(out / "calibration.png", prob, history, keys, rows0, rows)
+    return result
+
+
+def _summary(cfg, prob, history, keys, init_vals, j0, rows, resumed, wall) -> dict:
+    """calibration.json of a finished fit."""
+    cal = cfg["calibration"]
     final = {k: history[-1][k] for k in keys}
     best = min(history, key=lambda h: h["loss"])
-    j0, rows0 = prob.loss(init_vals)
-    result = {
+    return {
         "status": "completed",
         "loss_history": [h["loss"] for h in history],
         "params_initial": init_vals,
@@ -513,7 +516,7 @@ def _fit(cfg, out, out_dir, prob, mngr, log):
         "probe": prob.probe,
         "optimizer": cal["optimizer"],
         "learning_rate": cal["learning_rate"],
-        "iterations": n_iter,
+        "iterations": int(cal["iterations"]),
         "rollout_steps": prob.steps,
         "remat_chunk": cal["chunk"] or ro.default_chunk(prob.steps),
         "dt_schedule": "Courant schedule of a forward run at the config's parameter values, fixed",
@@ -525,11 +528,6 @@ def _fit(cfg, out, out_dir, prob, mngr, log):
         "jax_version": jax.__version__,
         "device": str(jax.devices()[0]),
     }
-    _atomic(out / "calibration.json", json.dumps(result, indent=2))
-    import yaml
-    _atomic(out / "config.yaml", yaml.safe_dump(cfg, sort_keys=False))
-    _plot(out / "calibration.png", prob, history, keys, rows0, rows)
-    return result
 
 
 def _write_history(path, history, keys):

@@ -7,7 +7,12 @@ with ``mpsjax run --resume DIR``)."""
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
+
+from .api import INTERRUPTED_EXIT, run
+from .config import ConfigError, load_config
+from .scenes import SCENES
 
 
 class _Parser(argparse.ArgumentParser):
@@ -44,15 +49,12 @@ _MODULE_COMMANDS = (
 
 
 def _command_module(name):
-    import importlib
     return importlib.import_module(f"mpsjax.{name}")
 
 
 def main(argv=None):
     args = _parser().parse_args(argv)
-    from .config import ConfigError, load_config
     if args.command == "scenes":
-        from .scenes import SCENES
         for name, s in SCENES.items():
             print(f"{name:20s} {s.dim}D  {s.summary}")
         return 0
@@ -79,7 +81,6 @@ def main(argv=None):
             cfg = load_config(args.config, args.set)     # validates everything; compiles nothing
             print(f"{args.config}: ok (scene {cfg['scene']}, scheme {cfg['scheme']})")
             return 0
-        from .api import INTERRUPTED_EXIT, run
         if args.resume:
             s = run(None, args.resume, resume=True, progress=False if args.quiet else None,
                     handle_signals=True)

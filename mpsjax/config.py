@@ -275,6 +275,12 @@ def validate(cfg: dict) -> None:
         raise ConfigError("pressure.preconditioner: must be 'jacobi' or 'two_level', "
                           f"got {cfg['pressure']['preconditioner']!r}")
     _num(cfg, "pressure.coarse_cell", 1.0)
+    _validate_rest(cfg)
+
+
+def _validate_rest(cfg: dict) -> None:
+    """``validate``, continued: anti-clustering, neighbours, divergence, output, checkpoints,
+    effects, gravity, then the gas sections and the scene's own checks."""
     _num(cfg, "anticlustering.alpha", 0)
     _num(cfg, "anticlustering.beta", 0)
     _num(cfg, "anticlustering.sound_speed", 0, allow_none=True)

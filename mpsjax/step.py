@@ -56,8 +56,7 @@ def make_step(model: Model):
         # 1. explicit part
         over0 = jnp.asarray(False)
         if needs_p0:
-            p0, over0 = op.compact(x, idx, state.active, model.r_search,
-                                   cap, model.far)
+            p0, over0 = op.compact(x, idx, state.active, model.r_search, cap, model.far)
         u_star = u
         if effect_fns:
             acc = sum(f(model, params, state, p0, dt) for f in effect_fns)
