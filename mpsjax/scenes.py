@@ -18,7 +18,6 @@ import numpy as np
 
 from . import gas as gas_mod
 from . import operators as op
-from . import transfer
 from .coupling import CouplingConfig, liquid_fraction
 from .effects import STRUCTURAL
 from .errors import ConfigError
@@ -355,9 +354,7 @@ def jet_probes(nozzle, gcfg, l0, re, rho_l):
     def gas_speed_max(cs, n0, idx):
         # over the gas outside the liquid: not where the liquid covers a cell (volume fraction
         # >= 0.5) and not inside the nozzle opening upstream of the exit
-        st = cs.liquid
-        f = st.active & (st.kind == FLUID)
-        frac = liquid_fraction(gcfg, st, vp)
+        frac = liquid_fraction(gcfg, cs.liquid, vp)
         speed2 = jnp.sum(gas_mod.cell_velocity(gcfg, cs.gas) ** 2, axis=-1)
         gas = (frac < 0.5) & ~in_nozzle
         return jnp.sqrt(jnp.max(jnp.where(gas, speed2, 0.0)))
