@@ -40,7 +40,6 @@ import numpy as np
 from . import driver
 from . import gas as gas_mod
 from . import inflow as inflow_mod
-from . import neighbors
 from . import operators as op
 from . import transfer
 from .errors import ConfigError
@@ -260,19 +259,20 @@ def coupled_system(model: Model, jet, probes) -> driver.System:
     gas box and an inflow error stop the run as failed."""
     gcfg, nz = jet.gas, jet.nozzle
     n0 = model.lc_n.n0
-    step = make_coupled_step(model, gcfg, jet.coupling, nozzle_solid(gcfg, nz))
-    inflow = inflow_mod.make_inflow(nz, n0)
+    step = inflow_mod.with_inflow(
+        make_coupled_step(model, gcfg, jet.coupling, nozzle_solid(gcfg, nz)),
+        inflow_mod.make_inflow(nz, n0), liquid=lambda c: c.liquid,
+        with_liquid=lambda c, s: c.replace(liquid=s))
 
     def advance(params, st, aux: CoupledAux, nbrs, dt):
-        cs, cinfo = step(params, CoupledState(st, aux.gas), nbrs.idx, dt, nbrs.tight_capacity)
-        st_new, ist, finfo = inflow(st, cs.liquid, aux.inflow, dt)
-        nb = neighbors.update(nbrs, st_new.position, st_new.active, force=finfo.injected > 0)
+        c, cs, ist, nb, cinfo, finfo = step(params, CoupledState(st, aux.gas), aux.inflow, nbrs, dt)
         code = jnp.asarray(driver.RUNNING, jnp.int32)
         for cond, k in ((finfo.missed | finfo.out_of_slots, driver.INFLOW),
                         (cinfo.outside > 0, driver.OUTSIDE),
                         (cinfo.gas_substeps > gcfg.max_substeps, driver.GAS_SUBSTEPS)):
             code = jnp.where(cond, k, code)
-        return driver.Advanced(st_new, CoupledAux(cs.gas, ist), nb, cinfo.step, cs.liquid, cs, code)
+        return driver.Advanced(c.liquid, CoupledAux(cs.gas, ist), nb, cinfo.step, cs.liquid, cs,
+                               code)
 
     def init(st: State):
         dtype = st.position.dtype

@@ -24,6 +24,11 @@ def viscosity(model, params, state, pairs, dt):
     return params["viscosity"] * op.laplacian(state.velocity, a, pairs)
 
 
+def ac_switch(model, pairs, vn):
+    """The switch of eq. 18: approaching pairs (v_n < 0) closer than distance_ratio * l0."""
+    return pairs.valid & (vn < 0) & (pairs.r < model.ac_distance_ratio * model.spacing)
+
+
 def anticlustering(model, params, state, pairs, dt):
     """Anti-clustering artificial viscosity, eqs. 17-18.
 
@@ -38,7 +43,7 @@ def anticlustering(model, params, state, pairs, dt):
     uij = op.gather(state.velocity, pairs) - state.velocity[:, None, :]
     e = pairs.rij / pairs.r[..., None]
     vn = jnp.sum(uij * e, axis=-1)
-    on = pairs.valid & (vn < 0) & (pairs.r < model.ac_distance_ratio * l0)
+    on = ac_switch(model, pairs, vn)
     vsig = 0.5 * (2.0 * params["sound_speed"] - params["beta"] * vn) * (l0 / pairs.r) ** 4
     g = params["alpha"] * vsig * jnp.abs(model.kernel.dw(pairs.r, model.re_n)) / model.lc_n.n0
     phi = jnp.where(on, -0.5 * jnp.expm1(-2.0 * jnp.where(on, g, 0.0) * dt), 0.0)

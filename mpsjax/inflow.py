@@ -204,6 +204,20 @@ def make_inflow(nozzle: Nozzle, n0: float):
     return apply
 
 
+def with_inflow(step, inflow, liquid=lambda c: c, with_liquid=lambda c, s: s):
+    """``advance(params, c, istate, nbrs, dt) -> (c, stepped, istate, nbrs, info, inflow_info)``:
+    the step ``step(params, c, idx, dt, tight) -> (stepped, info)`` on ``nbrs``, then the
+    inflow (``make_inflow``) on its particles (``liquid``/``with_liquid`` get/set the State in
+    ``c``), the list rebuilt right after a step that activated slots."""
+    def advance(params, c, ist, nb, dt):
+        st = liquid(c)
+        stepped, info = step(params, c, nb.idx, dt, nb.tight_capacity)
+        st_new, ist, finfo = inflow(st, liquid(stepped), ist, dt)
+        nb = neighbors.update(nb, st_new.position, st_new.active, force=finfo.injected > 0)
+        return with_liquid(stepped, st_new), stepped, ist, nb, info, finfo
+    return advance
+
+
 def make_rollout(step, n_steps: int, inflow=None, liquid=lambda c: c,
                  with_liquid=lambda c, s: s):
     """A jitted fixed-dt rollout of ``n_steps`` steps ``step(params, c, idx, dt, tight) -> (c,
@@ -213,16 +227,17 @@ def make_rollout(step, n_steps: int, inflow=None, liquid=lambda c: c,
     ``inflow`` (from ``make_inflow``): ``run(params, c, nbrs, dt, istate) -> (c, nbrs, istate,
     (infos, inflow_infos))``, the list rebuilt right after every step that activated slots."""
 
+    advance = None if inflow is None else with_inflow(step, inflow, liquid, with_liquid)
+
     def body(params, dt, carry):
         c, nb, ist = carry
         st = liquid(c)
         nb = neighbors.update(nb, st.position, st.active, velocity=st.velocity, dt=dt)
-        c_new, info = step(params, c, nb.idx, dt, nb.tight_capacity)
         if inflow is None:
+            c_new, info = step(params, c, nb.idx, dt, nb.tight_capacity)
             return (c_new, nb, ist), info
-        st_new, ist, finfo = inflow(st, liquid(c_new), ist, dt)
-        nb = neighbors.update(nb, st_new.position, st_new.active, force=finfo.injected > 0)
-        return (with_liquid(c_new, st_new), nb, ist), (info, finfo)
+        c_new, _, ist, nb, info, finfo = advance(params, c, ist, nb, dt)
+        return (c_new, nb, ist), (info, finfo)
 
     @jax.jit
     def run(params, c, nbrs, dt, istate=None):

@@ -30,6 +30,7 @@ from . import driver
 from . import neighbors
 from . import operators as op
 from .driver import Carry as RolloutCarry, init_carry  # noqa: F401  (the rollout's carry)
+from .effects import ac_switch
 from .errors import RolloutError
 from .model import Model
 from .state import FLUID
@@ -45,8 +46,7 @@ def approach_diagnostics(model: Model):
         fluid = s.active & (s.kind == FLUID)
         ff = p0.valid & fluid[:, None] & fluid[p0.j]
         uij = op.gather(s.velocity, p0) - s.velocity[:, None, :]
-        vn = jnp.sum(uij * p0.rij, -1)
-        close = ff & (p0.r < model.ac_distance_ratio * model.spacing) & (vn < 0)
+        close = ff & ac_switch(model, p0, jnp.sum(uij * p0.rij, -1))
         return {"r_min_fluid": jnp.min(jnp.where(ff, p0.r, jnp.inf)),
                 "ac_pairs": jnp.sum(close) // 2}
     return f
