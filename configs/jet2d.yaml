@@ -1,7 +1,7 @@
 # Cheap 2D liquid jet (paper sec. 4.3 in a plane): a 0.5 mm water sheet at 20 m/s from a nozzle
 # (inflow into preallocated slots) into still air on a jax-cfd staggered grid (every side an open
 # pressure outflow: docs/two_phase.md).  Probes: penetration, n_droplets, gas_speed_max,
-# momentum_liquid, momentum_gas.  Run by the coupled driver (mpsjax.coupling.simulate_coupled).
+# momentum_liquid, momentum_gas.  Run by the driver with the coupled system (mpsjax.coupling.coupled_system).
 scene: jet2d
 scheme: MPS-HS-HL-ECS-GC-BK-AC
 effects: [viscosity, surface_tension, walls, gas, inflow]

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 
 import mpsjax
-from mpsjax import neighbors
+from mpsjax import driver, neighbors
 from mpsjax import rollout as ro
 
 
@@ -60,7 +60,7 @@ def measure(b, nb, dts, chunk, repeat=5):
         res = comp(theta)
         jax.block_until_ready(res)
         fin = res[1] if name == "forward" else res[0][1]
-        if bool(fin.overflow) or bool(fin.outside_skin):
+        if int(fin.code) in (driver.REDO_OVERFLOW, driver.REDO_SKIN):
             raise RuntimeError(f"{name}: the neighbour list overflowed at theta")
         ro.check(fin)
         out[name] = dict(compile_s=compile_s, wall_s=float("inf"),

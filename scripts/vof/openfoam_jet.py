@@ -2,7 +2,7 @@
 """OpenFOAM interFoam (algebraic VOF, MULES) reference for the liquid jets ``jet2d`` (a 2D sheet)
 and ``jet3d`` (a square jet), and their comparison with an mpsjax run (the paper's Fig. 14).
 
-Case (scene coordinates of ``coupling.build_jet``: nozzle exit plane x = 0, jet along +x, centred
+Case (scene coordinates of ``scenes.build_jet``: nozzle exit plane x = 0, jet along +x, centred
 on y = 0; all sizes, speeds and fluid properties read from ``configs/jet2d.yaml``): the gas box
 0 < x < box_length, |y| < box_height / 2; three blockMesh blocks stacked in y so that the opening
 |y| < width / 2 of the exit plane is its own ``inlet`` patch (water, plug velocity u); the rest of
