@@ -209,9 +209,7 @@ def write_gas(out_dir, gcfg, gstate):
         a.set_xlabel("x [m]"), a.set_ylabel("y [m]")
     fig.suptitle(f"gas at t = {float(gstate.time):.3g} s (z = 0 plane)", fontsize=10)
     fig.tight_layout()
-    with mio.atomic_path(out / "gas_slice.png") as tmp:
-        fig.savefig(tmp, dpi=80, format="png")
-    plt.close(fig)
+    mio.save_figure(fig, out / "gas_slice.png", dpi=80)
 
 
 def reference_probes(b: Built):

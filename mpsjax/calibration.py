@@ -44,7 +44,7 @@ from . import neighbors
 from . import references
 from . import rollout as ro
 from .api import build, simulate
-from .io import atomic_write_text as _atomic
+from .io import atomic_write_text as _atomic, save_figure
 from .config import DEFAULTS, ConfigError, apply_set, load_config, validate
 from .scenes import SCENES
 
@@ -560,8 +560,7 @@ def _plot(path, prob, history, keys, rows0, rows1):
     ax[2].set(xlabel="t [s]", ylabel=prob.probe, title=prob.description)
     ax[2].legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 # ----------------------------------------------------------------------------- CLI

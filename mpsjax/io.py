@@ -51,6 +51,14 @@ def atomic_write_text(path, text: str):
             os.fsync(f.fileno())
 
 
+def save_figure(fig, path, dpi=100):
+    """Save a matplotlib figure as PNG atomically and close it."""
+    import matplotlib.pyplot as plt
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi, format="png")
+    plt.close(fig)
+
+
 def particle_fields(state) -> tuple:
     """(points (M, 3), {name: (M,) or (M, 3) array}) of the active particles of a State:
     velocity, pressure, number_density, B (free-surface flag: 0 surface, -1 inside, -2 wall)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .io import atomic_path
+from .io import save_figure
 from .rows import DIAGNOSTICS as _DIAGNOSTICS
 
 
@@ -67,9 +67,7 @@ def plot_probes(rows, path=None, exact=None, reference=None, title=None):
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     if path is not None:
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, dpi=90, format="png")
-        plt.close(fig)
+        save_figure(fig, path, dpi=90)
     return fig
 
 

@@ -33,7 +33,7 @@ import yaml
 from . import driver, neighbors
 from .api import build
 from .config import ConfigError, apply_set, load_config, validate
-from .io import atomic_write_text
+from .io import atomic_write_text, save_figure
 from .rows import merge
 
 
@@ -309,8 +309,7 @@ def _plot(path, table, keys, metrics):
             ax.set(xlabel=keys[0], ylabel=m, title=m)
             ax.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def add_arguments(parser):
