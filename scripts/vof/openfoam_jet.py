@@ -334,7 +334,7 @@ def run(h, out=None, t_end=None, write_every=1e-6, contour_every=None, config=CO
                    jet.velocity * jet.width ** (d - 1)},
         "contour_every_s": contour_every, "series_every_s": write_every,
         "contour_times_empty": empty,
-        "coordinates": "scene coordinates of mpsjax/coupling.build_jet (exit plane x = 0, axis y = 0)",
+        "coordinates": "scene coordinates of mpsjax/scenes.build_jet (exit plane x = 0, axis y = 0)",
         "boundaries": ("inlet: U = (u 0 0), alpha 1, fixedFluxPressure; walls (nozzle plate x = 0 beside "
                        "the opening" + (", " + SIDES[d] if jet.lateral == "wall" else "") +
                        "): noSlip, zeroGradient alpha, fixedFluxPressure; outlet (x = box_length" +
