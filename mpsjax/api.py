@@ -398,8 +398,9 @@ def run(config=None, out_dir=None, *, resume=False, progress=None, handle_signal
                                                    or handle_signals):
         raise ConfigError("checkpoint: checkpoints need neighbors.backend=hash; set "
                           "checkpoint.every_steps=0 and checkpoint.every_minutes=0 for jax_md")
-    system, _ = system_of(b)
-    rd = _RunDir(out, b, system.initial(b.state)[1], resume)
+    # a resumed run's checkpoint holds the system's aux leaves: its initial aux is the template
+    template = system_of(b)[0].initial(b.state)[1] if resume else None
+    rd = _RunDir(out, b, template, resume)
     if rd.resume is None:
         rd.snapshot(b.state)
     show = sys.stderr.isatty() if progress is None else bool(progress)
