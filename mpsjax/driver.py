@@ -229,8 +229,11 @@ def make_body(system: System, limits: Limits, diagnostics: Optional[Callable] = 
         code, finite, pmax, umax, nmax = _detect(model, limits, adv.seen, info, dt_limit,
                                                  adv.code, n0)
         code = jnp.where((code == RUNNING) & (adv.seen.time >= t_target - eps_t), DONE, code)
-        code = jnp.where(~valid & finite, REDO_SKIN, code)  # non-finite: diverged, not redone
-        code = jnp.where(nbrs.overflow | info.overflow | adv.nbrs.overflow, REDO_OVERFLOW, code)
+        # a list that missed pairs: redo the chunk -- unless the values are non-finite (diverged,
+        # not redone: a rebuild on non-finite positions can itself report an overflow)
+        over = nbrs.overflow | info.overflow | adv.nbrs.overflow
+        code = jnp.where(~valid & finite, REDO_SKIN, code)
+        code = jnp.where(over & finite, REDO_OVERFLOW, code)
         it = info.solve.iterations
         nc = Carry(adv.state, adv.nbrs, code, c.steps + 1, c.cg_sum + it,
                    jnp.maximum(c.cg_max, it), jnp.maximum(c.p_absmax, pmax), adv.aux)
