@@ -123,9 +123,11 @@ def test_config_errors_name_the_key():
 
 
 def test_compat_installed():
-    """mpsjax.jaxcfd_compat restores the removed jax.tree_* aliases and wraps _pad."""
-    from jax_cfd.base import boundaries
-    assert jax.tree_map is jax.tree_util.tree_map
+    """mpsjax.jaxcfd_compat gives jax-cfd's modules the removed jax.tree_* aliases (through a
+    proxy of jax: jax itself is unchanged, tests/test_layering.py) and wraps _pad."""
+    from jax_cfd.base import array_utils, boundaries, grids
+    for mod in (array_utils, boundaries, grids):
+        assert mod.jax.tree_map is jax.tree_util.tree_map and mod.jax.numpy is jax.numpy
     assert getattr(boundaries.ConstantBoundaryConditions._pad, "__wrapped_by_mpsjax__", False)
 
 
