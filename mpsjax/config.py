@@ -10,9 +10,11 @@ from pathlib import Path
 
 import yaml
 
-
-class ConfigError(ValueError):
-    pass
+from .effects import BOUNDARY, CORRECTIONS, EFFECTS, STRUCTURAL
+from .errors import ConfigError  # noqa: F401  (re-exported: mpsjax.config.ConfigError)
+from .scenes import SCENES
+from .scheme import Scheme, SchemeError
+from .surface import DEFAULT_THRESHOLD, DETECTIONS
 
 
 # The schema: section -> key -> default.  ``None`` means "the scene decides".
@@ -244,9 +246,6 @@ def _num(cfg, key, lo=None, hi=None, lo_open=False, hi_open=False, allow_none=Fa
 
 
 def validate(cfg: dict) -> None:
-    from .scheme import Scheme, SchemeError
-    from .scenes import SCENES
-
     if cfg["scene"] is None:
         raise ConfigError(f"scene: missing (one of: {', '.join(sorted(SCENES))})")
     if cfg["scene"] not in SCENES:
@@ -288,6 +287,12 @@ def validate(cfg: dict) -> None:
         raise ConfigError("pressure.preconditioner: must be 'jacobi' or 'two_level', "
                           f"got {cfg['pressure']['preconditioner']!r}")
     _num(cfg, "pressure.coarse_cell", 1.0)
+    _validate_rest(cfg)
+
+
+def _validate_rest(cfg: dict) -> None:
+    """``validate``, continued: anti-clustering, neighbours, divergence, output, checkpoints,
+    effects, gravity, then the gas sections and the scene's own checks."""
     _num(cfg, "anticlustering.alpha", 0)
     _num(cfg, "anticlustering.beta", 0)
     _num(cfg, "anticlustering.sound_speed", 0, allow_none=True)
@@ -314,7 +319,6 @@ def validate(cfg: dict) -> None:
     _num(cfg, "checkpoint.every_minutes", 0)
     _num(cfg, "checkpoint.keep", 1, integer=True)
     if cfg["effects"] is not None:
-        from .effects import BOUNDARY, CORRECTIONS, EFFECTS, STRUCTURAL
         if not isinstance(cfg["effects"], list):
             raise ConfigError(f"effects: expected a list, got {cfg['effects']!r}")
         for e in cfg["effects"]:
@@ -340,7 +344,6 @@ def validate(cfg: dict) -> None:
 
 def _surface_section(cfg) -> None:
     """pressure.surface_* and shifting: (mpsjax/surface.py, mpsjax/shifting.py)."""
-    from .surface import DEFAULT_THRESHOLD, DETECTIONS
     pr = cfg["pressure"]
     if pr["surface_detection"] not in DETECTIONS:
         raise ConfigError(f"pressure.surface_detection: unknown criterion {pr['surface_detection']!r}"

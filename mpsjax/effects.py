@@ -26,6 +26,19 @@ def viscosity(model, params, state, pairs, dt):
     return params["viscosity"] * op.laplacian(state.velocity, a, pairs)
 
 
+def ac_switch(model, pairs, vn):
+    """The switch of eq. 18: approaching pairs (v_n < 0) closer than distance_ratio * l0 (plus
+    half the blend, anticlustering.switch_width, where the switch is blended: ``ac_blend``)."""
+    reach = (model.ac_distance_ratio + 0.5 * model.ac_switch_width) * model.spacing
+    return pairs.valid & (vn < 0) & (pairs.r < reach)
+
+
+def ac_blend(model, pairs):
+    """The blended eq. 18 switch's weight: smoothstep((ratio l0 - r)/(width l0) + 1/2)."""
+    w = model.ac_switch_width * model.spacing
+    return smoothstep((model.ac_distance_ratio * model.spacing - pairs.r) / w + 0.5)
+
+
 def anticlustering(model, params, state, pairs, dt):
     """Anti-clustering artificial viscosity, eqs. 17-18.
 
@@ -40,13 +53,11 @@ def anticlustering(model, params, state, pairs, dt):
     uij = op.gather(state.velocity, pairs) - state.velocity[:, None, :]
     e = pairs.rij / pairs.r[..., None]
     vn = jnp.sum(uij * e, axis=-1)
-    on = pairs.valid & (vn < 0) & (pairs.r < model.ac_distance_ratio * l0)
+    on = ac_switch(model, pairs, vn)
     vsig = 0.5 * (2.0 * params["sound_speed"] - params["beta"] * vn) * (l0 / pairs.r) ** 4
     g = params["alpha"] * vsig * jnp.abs(model.kernel.dw(pairs.r, model.re_n)) / model.lc_n.n0
-    if model.ac_switch_width > 0:   # the 0.99 l0 switch blended over +-width/2 (docs/method_notes.md)
-        w = model.ac_switch_width * l0
-        on = pairs.valid & (vn < 0) & (pairs.r < model.ac_distance_ratio * l0 + 0.5 * w)
-        g = g * smoothstep((model.ac_distance_ratio * l0 - pairs.r) / w + 0.5)
+    if model.ac_switch_width > 0:   # the 0.99 l0 switch blended (docs/method_notes.md)
+        g = g * ac_blend(model, pairs)
     phi = jnp.where(on, -0.5 * jnp.expm1(-2.0 * jnp.where(on, g, 0.0) * dt), 0.0)
     dv = jnp.sum((phi * vn)[..., None] * e, axis=1)
     return dv / dt

@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .kernels import Kernel
+from .surface import smoothstep
 
 
 @jax.tree_util.register_dataclass
@@ -171,7 +172,6 @@ def correction_matrix(p: Pairs, kernel: Kernel, re, mask, det_min, width=0.0, n0
         ok = (det > det_min) & (n > 0)
         inv = adj / jnp.where(ok, det_m, 1.0)[:, None, None]
         return jnp.where(ok[:, None, None], inv, 0.0)
-    from .surface import smoothstep
     ok = (det > det_min * (1.0 - 0.5 * width)) & (n > 0)
     chi = jnp.where(ok, smoothstep((det - det_min) / (width * det_min) + 0.5), 0.0)
     inv = jnp.where(ok[:, None, None], adj / jnp.where(ok, det_m, 1.0)[:, None, None], 0.0)

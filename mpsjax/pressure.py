@@ -21,6 +21,8 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+from .surface import smoothstep
+
 
 def source_standard(n_star, n0, dt):
     """Eq. 7 (sign per method notes): S = (n* - n0)/(n0 dt)."""
@@ -39,7 +41,6 @@ def source_ecs(dndt_star, dndt_k, n_k, n_init, n0, n0_div, gamma, dt, width=0.0)
     if width == 0:
         n_ref = jnp.where(n_k > gamma * n0, n0, n_s)
     else:
-        from .surface import smoothstep
         chi = smoothstep((n_k / n0 - gamma) / width + 0.5)
         n_ref = chi * n0 + (1.0 - chi) * n_s
     dev = (n_k - n_ref) / n_ref

@@ -90,7 +90,7 @@ def test_front_ignores_particles_thrown_ahead():
     l0, n0 = b.model.spacing, b.model.lc_n.n0
     front = b.probes["front"]
     s = b.state
-    assert float(front(s, n0)) == pytest.approx(a)           # x = a - l0/2 plus l0/2
+    assert float(front(s, n0, None)) == pytest.approx(a)           # x = a - l0/2 plus l0/2
     pos = np.asarray(s.position).copy()
     fluid = np.nonzero(np.asarray(s.kind) == FLUID)[0]
     inner = fluid[np.argsort(np.linalg.norm(pos[fluid] - [0.5 * a, a], axis=1))]  # middle first
@@ -101,7 +101,7 @@ def test_front_ignores_particles_thrown_ahead():
     pos[inner[5]] = [a + 20 * l0, 0.5 * l0]
     pos[inner[6:8]] = [[a + 30 * l0, 5 * l0], [a + 31 * l0, 5 * l0]]
     s2 = s.replace(position=jnp.asarray(pos, s.position.dtype))
-    assert float(front(s2, n0)) == pytest.approx(tongue[-1] + 0.5 * l0)
+    assert float(front(s2, n0, None)) == pytest.approx(tongue[-1] + 0.5 * l0)
     # the largest x of any fluid particle (the probe before issue 13) sees the pair
     assert float(jnp.max(jnp.where(s2.kind == FLUID, s2.position[:, 0], -jnp.inf))) == \
         pytest.approx(a + 31 * l0)
