@@ -209,19 +209,6 @@ def total_momentum(model: Model, gcfg: gas_mod.GasConfig, params, cs: CoupledSta
     return p_liq, gas_mod.momentum(gcfg, cs.gas)
 
 
-def make_coupled_rollout(model: Model, gcfg: gas_mod.GasConfig, ccfg: CouplingConfig = CouplingConfig(),
-                         n_steps: int = 10, inflow=None, solid=None):
-    """A jitted fixed-dt rollout ``run(params, cstate, nbrs, dt) -> (cstate, nbrs, infos)`` of
-    ``n_steps`` coupled steps (neighbour list updated inside; ``infos`` stacked per step); with
-    ``inflow`` (``mpsjax.inflow.make_inflow``) ``run(params, cstate, nbrs, dt, istate) ->
-    (cstate, nbrs, istate, (infos, inflow_infos))`` (``mpsjax.inflow.make_rollout``).  The
-    caller checks ``nbrs.overflow``, ``infos.step.overflow``, ``infos.gas_substeps`` against
-    ``gcfg.max_substeps``, ``infos.outside`` and the inflow flags: a run with any of them set
-    is invalid."""
-    return inflow_mod.make_rollout(make_coupled_step(model, gcfg, ccfg, solid), n_steps, inflow,
-                        liquid=lambda c: c.liquid, with_liquid=lambda c, s: c.replace(liquid=s))
-
-
 def nozzle_solid(gcfg, nozzle):
     """Face masks of the nozzle body seen by the gas: the faces upstream of the exit plane and
     outside the opening (|lateral| > width/2), i.e. a plate around the channel.  Without it the

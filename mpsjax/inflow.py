@@ -14,7 +14,7 @@ at u * width^(d-1) / l0^d per second and the mass flux is rho u width^(d-1), exa
 At most one layer per step (u dt < l0, the Courant limit); a step that would need more, or
 that finds too few free slots, is reported (``InflowInfo.missed`` / ``out_of_slots``): the run
 is then invalid.  The caller must rebuild the neighbour list after a step that activated
-particles (``make_rollout`` forces it: ``neighbors.update(force=...)``).
+particles (``with_inflow`` forces it: ``neighbors.update(force=...)``).
 """
 from __future__ import annotations
 
@@ -216,35 +216,3 @@ def with_inflow(step, inflow, liquid=lambda c: c, with_liquid=lambda c, s: s):
         nb = neighbors.update(nb, st_new.position, st_new.active, force=finfo.injected > 0)
         return with_liquid(stepped, st_new), stepped, ist, nb, info, finfo
     return advance
-
-
-def make_rollout(step, n_steps: int, inflow=None, liquid=lambda c: c,
-                 with_liquid=lambda c, s: s):
-    """A jitted fixed-dt rollout of ``n_steps`` steps ``step(params, c, idx, dt, tight) -> (c,
-    info)`` with the neighbour update inside; ``liquid``/``with_liquid`` get/set the particle
-    State in the carried state ``c`` (identity for the plain MPS step, ``.liquid`` for the
-    coupled one).  Without ``inflow``: ``run(params, c, nbrs, dt) -> (c, nbrs, infos)``; with
-    ``inflow`` (from ``make_inflow``): ``run(params, c, nbrs, dt, istate) -> (c, nbrs, istate,
-    (infos, inflow_infos))``, the list rebuilt right after every step that activated slots."""
-
-    advance = None if inflow is None else with_inflow(step, inflow, liquid, with_liquid)
-
-    def body(params, dt, carry):
-        c, nb, ist = carry
-        st = liquid(c)
-        nb = neighbors.update(nb, st.position, st.active, velocity=st.velocity, dt=dt)
-        if inflow is None:
-            c_new, info = step(params, c, nb.idx, dt, nb.tight_capacity)
-            return (c_new, nb, ist), info
-        c_new, _, ist, nb, info, finfo = advance(params, c, ist, nb, dt)
-        return (c_new, nb, ist), (info, finfo)
-
-    @jax.jit
-    def run(params, c, nbrs, dt, istate=None):
-        (c, nbrs, istate), infos = jax.lax.scan(lambda cr, _: body(params, dt, cr),
-                                                (c, nbrs, istate), None, length=n_steps)
-        if inflow is None:
-            return c, nbrs, infos
-        return c, nbrs, istate, infos
-
-    return run

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Callable, Dict
+from typing import Callable, Dict, Union
 
 import jax
 import jax.numpy as jnp
@@ -52,17 +52,23 @@ def approach_diagnostics(model: Model):
     return f
 
 
-def make_rollout(model: Model, probes: Dict[str, Callable], chunk: int, diagnostics=False):
+def make_rollout(system: Union[Model, driver.System], probes: Dict[str, Callable], chunk: int,
+                 diagnostics=False):
     """``rollout(params, carry, dts) -> (carry, rows)``; rows[name] has one entry per step
     (``mpsjax.rows.columns``: time, the probes, the diagnostics; with ``diagnostics`` also
-    ``approach_diagnostics``).  Every step is ``driver.make_body``'s, without the detector's
-    limits; the carry's code keeps the first problem (an overflow, r* outside the skin, an
-    unconverged solve, non-finite values) and ``run_checked`` acts on it."""
+    ``approach_diagnostics``).  ``system``: a ``driver.System`` (e.g. the coupled jet's,
+    ``coupling.coupled_system``; its carry from ``init_carry(state, nbrs, aux)``) or a Model
+    (the MPS particles alone, ``driver.mps_system(model, probes)``).  Every step is
+    ``driver.make_body``'s, without the detector's limits; the carry's code keeps the first
+    problem (an overflow, r* outside the skin, an unconverged solve, non-finite values, the
+    system's own codes) and ``run_checked`` acts on it."""
     chunk = int(chunk)
     if chunk < 1:
         raise ValueError(f"chunk: must be >= 1, got {chunk}")
-    one = driver.make_body(driver.mps_system(model, probes), driver.NO_LIMITS,
-                           approach_diagnostics(model) if diagnostics else None)
+    if isinstance(system, Model):
+        system = driver.mps_system(system, probes)
+    one = driver.make_body(system, driver.NO_LIMITS,
+                           approach_diagnostics(system.model) if diagnostics else None)
 
     def step(params, c, dt):
         nc, row = one(params, c, dt, jnp.inf, jnp.inf)

@@ -6,6 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from conftest import fixed_dt_steps
+
 import mpsjax
 from mpsjax import coupling, gas, neighbors
 from mpsjax import operators as op
@@ -36,6 +38,18 @@ def _liquid(model, position, velocity, dtype=jnp.float64):
 
     n = density(st.position, nbrs.idx, st.active)
     return st.replace(n_init=n, number_density=n), nbrs
+
+
+def _coupled_steps(model, gcfg, n_steps):
+    """``run(params, cstate, nbrs, dt) -> (cstate, nbrs, CoupledInfo per step)``: the coupled
+    step alone, repeated at a fixed dt."""
+    step = coupling.make_coupled_step(model, gcfg)
+
+    def advance(params, cs, nb, dt):
+        cs, info = step(params, cs, nb.idx, dt, nb.tight_capacity)
+        return cs, nb, info
+
+    return fixed_dt_steps(advance, n_steps, liquid=lambda c: c.liquid)
 
 
 def _params(model, rho_l, dtype=jnp.float64):
@@ -114,7 +128,7 @@ def droplet_run():
     tau0 = coupling.schiller_naumann_tau(rho_l, d, gcfg.density, mu, v0)
     n_steps = 40
     dt = jnp.asarray(2.5 * tau0 / n_steps)
-    run = coupling.make_coupled_rollout(model, gcfg, n_steps=1)
+    run = _coupled_steps(model, gcfg, 1)
 
     @jax.jit
     def measure(cs):
@@ -159,7 +173,7 @@ def test_block_exchange_equal_and_opposite():
     and the gas inside the block moves with it."""
     model, gcfg, cs, nbrs, _ = _blob_and_droplets()
     params = _params(model, 1000.0)
-    run = coupling.make_coupled_rollout(model, gcfg, n_steps=3)
+    run = _coupled_steps(model, gcfg, 3)
     dt = jnp.asarray(4e-5)
     # with the block: exchange equal and opposite, gas momentum change = its impulse
     out, _, infos = run(params, cs, nbrs, dt)
@@ -205,7 +219,7 @@ def test_block_float32():
     to float32 rounding."""
     model, gcfg, cs, nbrs, _ = _blob_and_droplets(jnp.float32)
     params = _params(model, 1000.0, jnp.float32)
-    run = coupling.make_coupled_rollout(model, gcfg, n_steps=2)
+    run = _coupled_steps(model, gcfg, 2)
     out, _, infos = run(params, cs, nbrs, jnp.asarray(4e-5, jnp.float32))
     assert out.liquid.velocity.dtype == jnp.float32 and out.gas.velocity[0].dtype == jnp.float32
     assert bool(jnp.all(jnp.isfinite(out.liquid.velocity)))
@@ -230,7 +244,7 @@ def test_block_3d():
                         np.random.default_rng(0).standard_normal((3, 3))])
     st, nbrs = _liquid(model, np.concatenate([blob, drops]), v)
     cs = coupling.CoupledState(st, gas.make_gas_state(gcfg))
-    run = coupling.make_coupled_rollout(model, gcfg, n_steps=3)
+    run = _coupled_steps(model, gcfg, 3)
     out, nb, infos = run(_params(model, 1000.0), cs, nbrs, jnp.asarray(4e-5))
     assert not bool(nb.overflow) and not bool(jnp.any(infos.step.overflow))
     regions = np.asarray(infos.regions[-1])
@@ -256,7 +270,7 @@ def test_gradient_through_coupled_steps():
     rng = np.random.default_rng(0)
     st, nbrs = _liquid(model, blob, np.tile([2.0, 1.0], (64, 1)) + 0.3 * rng.standard_normal((64, 2)))
     cs = coupling.CoupledState(st, gas.make_gas_state(gcfg))
-    run = coupling.make_coupled_rollout(model, gcfg, n_steps=3)
+    run = _coupled_steps(model, gcfg, 3)
 
     def loss(alpha):
         p = dict(_params(model, 1000.0), alpha=alpha, beta=jnp.asarray(2.0),

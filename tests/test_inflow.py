@@ -8,6 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from conftest import fixed_dt_steps
+
 import mpsjax  # noqa: F401
 from mpsjax import inflow, neighbors
 from mpsjax import operators as op
@@ -49,8 +51,17 @@ def test_injection_rate_flux_and_no_recompilation():
     params = make_params(1000.0, 0.0, [0.0, 0.0], 0.0, 0.0, 1.0, jnp.float64)
     # a wide skin: displacement alone would rebuild every 5th step at most; activations force it
     nb = neighbors.allocate(st.position, st.active, model.r_search, 2.0 * L0, capacity_factor=2.0)
-    run = inflow.make_rollout(make_step(model), n_steps,
-                              inflow.make_inflow(nz, model.lc_n.n0))
+    advance = inflow.with_inflow(make_step(model), inflow.make_inflow(nz, model.lc_n.n0))
+
+    def step(params, c, nb, dt):
+        st, _, ist, nb, info, finfo = advance(params, c[0], c[1], nb, dt)
+        return (st, ist), nb, (info, finfo)
+
+    steps = fixed_dt_steps(step, n_steps, liquid=lambda c: c[0])
+
+    def run(params, st, nb, dt, ist):
+        (st, ist), nb, infos = steps(params, (st, ist), nb, dt)
+        return st, nb, ist, infos
     ist = inflow.init_state(nz, jnp.float64)
     n_fluid0 = int(jnp.sum(st.fluid))
     counts, beyond, t = [n_fluid0], [], []
@@ -69,7 +80,7 @@ def test_injection_rate_flux_and_no_recompilation():
                        & (jnp.abs(st.position[:, 1]) < 2 * L0))
     assert inner.sum() > 0 and np.all(np.asarray(st.number_density)[inner] > 0.9 * model.lc_n.n0)
     # one compiled executable for all four calls, although the active count grew
-    assert run._cache_size() == 1
+    assert steps._cache_size() == 1
     # count = initial + one layer of m particles per l0 / u (exactly: the plug is kinematic)
     expected = [n_fluid0 + nz.per_layer * math.floor(U * (k * n_steps * DT) / L0 + 1e-9)
                 for k in range(5)]

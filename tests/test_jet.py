@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import mpsjax
-from mpsjax import coupling, gas, inflow, neighbors, scenes
+from mpsjax import coupling, driver, gas, inflow, neighbors, rollout, scenes
 from mpsjax.config import ConfigError
 from mpsjax.state import FLUID, make_state
 
@@ -172,51 +172,45 @@ def test_gas_fields_written_for_paraview(tmp_path):
 def test_gradient_with_inflow_matches_finite_differences():
     """jax.grad of a jet metric (liquid + gas kinetic energy after 8 coupled steps that inject
     a nozzle layer into preallocated slots) with respect to the anti-clustering alpha matches
-    central differences (issue 5).  The jet first runs 24 steps out of the nozzle; the free
-    sheet's velocities are then perturbed so that approaching pairs closer than 0.99 l0 occur
-    and the anti-clustering force acts."""
+    central differences (issue 5), through the one driver's differentiable rollout
+    (``rollout.make_rollout`` of ``coupling.coupled_system``).  The jet first runs 24 steps out
+    of the nozzle; the free sheet's velocities are then perturbed so that approaching pairs
+    closer than 0.99 l0 occur and the anti-clustering force acts."""
     cfg = mpsjax.load_config("configs/jet2d.yaml", overrides=[
         "time.t_end=2e-5", "geometry.box_length=1e-3", "geometry.box_height=1e-3",
         "geometry.width=2.5e-4", "geometry.channel_length=1.5e-4", "pressure.tolerance=1e-12"])
     b = mpsjax.build(cfg)
-    model, extra = b.model, b.scene.extra
-    nz, gcfg = extra.nozzle, extra.gas
-    n0 = model.lc_n.n0
-    st = b.state.replace(active=jnp.asarray(extra.active) & b.state.active)
-    st = st.replace(number_density=jnp.where(st.active, st.number_density, n0),
-                    n_init=jnp.where(st.active, st.n_init, n0))
-    cs = coupling.CoupledState(liquid=st, gas=gas.make_gas_state(gcfg))
-    step = coupling.make_coupled_step(model, gcfg, coupling.CouplingConfig(),
-                                      coupling.nozzle_solid(gcfg, nz))
-    run = inflow.make_rollout(step, 8, inflow.make_inflow(nz, n0), liquid=lambda c: c.liquid,
-                              with_liquid=lambda c, s: c.replace(liquid=s))
+    model, jet = b.model, b.scene.extra
+    system = coupling.coupled_system(model, jet, {})
+    st = b.state.replace(active=jnp.asarray(jet.active) & b.state.active)
+    st, aux = system.initial(st)
     nb = neighbors.allocate(st.position, st.active, model.r_search,
                             cfg["neighbors"]["skin"] * model.spacing, capacity_factor=2.5)
-    ist = inflow.init_state(nz, st.position.dtype)
-    dt = jnp.asarray(5e-7)   # u dt = 0.2 l0: a layer every 5 steps
+    run = jax.jit(rollout.make_rollout(system, {}, chunk=8))
+    dts = jnp.full(8, 5e-7)   # u dt = 0.2 l0: a layer every 5 steps
+    c = driver.init_carry(st, nb, aux)
     for _ in range(3):
-        cs, nb, ist, (infos, _) = run(b.params, cs, nb, dt, ist)
-        assert not bool(nb.overflow) and not bool(jnp.any(infos.step.overflow))
-    lq = cs.liquid
+        c, _ = run(b.params, c, dts)
+        rollout.check(c)
+        assert int(c.code) == driver.RUNNING     # no overflow, r* in the skin, no inflow error
+    lq = c.state
     free = np.asarray(lq.active & (lq.kind == FLUID) & (lq.position[:, 0] > 0))
     assert free.sum() > 10
     rng = np.random.default_rng(1)
     kick = np.where(free[:, None], 3.0 * rng.standard_normal(lq.velocity.shape), 0.0)
-    cs = cs.replace(liquid=lq.replace(velocity=lq.velocity + jnp.asarray(kick, lq.velocity.dtype)))
+    c = dataclasses.replace(c, state=lq.replace(velocity=lq.velocity + jnp.asarray(kick, lq.velocity.dtype)))
 
     def loss(alpha):
-        p = dict(b.params, alpha=alpha)
-        out, nb2, _, (infos, finfo) = run(p, cs, nb, dt, ist)
-        e = (jnp.sum(jnp.where(out.liquid.active[:, None], out.liquid.velocity ** 2, 0.0))
-             + sum(jnp.sum(v ** 2) for v in out.gas.velocity))
-        return e, (nb2, infos, finfo)
+        out, _ = run(dict(b.params, alpha=alpha), c, dts)
+        e = (jnp.sum(jnp.where(out.state.active[:, None], out.state.velocity ** 2, 0.0))
+             + sum(jnp.sum(v ** 2) for v in out.aux.gas.velocity))
+        return e, out
 
     a = jnp.asarray(float(b.params["alpha"]))
-    (e, (nb2, infos, finfo)), g = jax.value_and_grad(loss, has_aux=True)(a)
-    assert not bool(nb2.overflow) and not bool(jnp.any(infos.step.overflow))
-    assert bool(jnp.all(infos.step.solve.converged))
-    assert int(jnp.sum(finfo.injected)) >= nz.per_layer       # a layer was injected
-    assert not bool(jnp.any(finfo.missed | finfo.out_of_slots))
+    (e, out), g = jax.value_and_grad(loss, has_aux=True)(a)
+    assert int(out.code) == driver.RUNNING      # converged, no overflow, no inflow error
+    injected = int(jnp.sum(out.state.active)) - int(jnp.sum(c.state.active))
+    assert injected >= jet.nozzle.per_layer       # a layer was injected
     eps = 1e-4 * float(a)
     fd = (float(loss(a + eps)[0]) - float(loss(a - eps)[0])) / (2 * eps)
     assert abs(fd) * float(a) > 1e-6 * float(e), (fd, float(e))   # alpha matters here

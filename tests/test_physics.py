@@ -68,18 +68,21 @@ def test_elliptical_drop_semi_axes_and_flags():
 
 @heavy
 def test_swirl3d_case4_completes():
-    b, r = run("swirl3d", "scheme=MPS-HS-HL-ECS-GC-BK-AC")
+    """Case 4 in 3D (9261 particles) past its float64 burst near 0.18 s to 0.25 s; the paper's
+    whole run to 0.5 s is scripts/reproduce_paper.py's (docs/paper_reproduction.md)."""
+    b, r = run("swirl3d", "scheme=MPS-HS-HL-ECS-GC-BK-AC", "time.t_end=0.25")
     assert b.state.n == 9261
     assert r.status == "completed", r.reason
-    assert float(r.state.time) == pytest.approx(0.5)
+    assert float(r.state.time) == pytest.approx(0.25)
 
 
 @heavy
 def test_swirl3d_case4_float32_at_courant_0_1_completes():
     """float32 (GPU users): Case 4 at Courant 0.2 blows up at 0.18 s, where float64 only shows
     a burst (max speed 13 m/s; docs/paper_reproduction.md); at Courant 0.1 it runs to 0.5 s,
-    every solve reaching the float32 default tolerance (1e-5 true residual)."""
-    b, r = run("swirl3d", "precision=float32", "time.courant=0.1")
+    every solve reaching the float32 default tolerance (1e-5 true residual).  Checked past the
+    blow-up time, to 0.25 s (the whole run to 0.5 s: docs/paper_reproduction.md)."""
+    b, r = run("swirl3d", "precision=float32", "time.courant=0.1", "time.t_end=0.25")
     assert r.status == "completed", r.reason
     assert r.state.position.dtype == np.float32
     assert float(np.max(r.rows["cg_residual"])) <= 1e-5
