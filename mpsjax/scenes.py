@@ -393,7 +393,14 @@ def jet_probes(nozzle, gcfg, l0, re, rho_l):
 
 
 
-def _scene(name, dim, summary, geometry, defaults, effects, builder):
+def _scene(name, dim, summary, builder, geometry, effects=(), *, spacing, t_end, dt_max):
+    """A SCENES entry: the defaults are the spacing, end time and dt cap given; gravity is g = 9.8
+    m/s^2 along -y for scenes with the gravity effect, zero otherwise."""
+    g = [0.0] * dim
+    if "gravity" in effects:
+        g[1] = -9.8
+    defaults = {"particles.spacing": spacing, "time.t_end": t_end, "time.dt_max": dt_max,
+                "gravity": g}
     return Scene(name, dim, summary, geometry, defaults, tuple(effects), builder)
 
 
@@ -401,51 +408,39 @@ def _scene(name, dim, summary, geometry, defaults, effects, builder):
 # gas itself is the config's gas: section
 _JET_GEOMETRY = {"width": 5e-4, "velocity": 20.0, "channel_length": 2e-4, "box_length": 3e-3,
                  "box_height": 2e-3}
+_JET_EFFECTS = ["viscosity", "surface_tension", "walls", "gas", "inflow"]
+_TANK = ["gravity", "walls"]
+_DAMBREAK = {"column_width": 0.2, "column_height": 0.4, "tank_length": 0.8, "tank_height": 0.6}
 
 SCENES = {
     s.name: s for s in [
         _scene("swirl2d", 2, "swirling square patch, L = 1 m, omega = 10/s (paper sec. 4.1)",
-               {"length": 1.0, "omega": 10.0},
-               {"particles.spacing": 0.025, "time.t_end": 0.5, "time.dt_max": 1e-2,
-                "gravity": [0.0, 0.0]}, [], build_patch),
+               build_patch, {"length": 1.0, "omega": 10.0}, spacing=0.025, t_end=0.5, dt_max=1e-2),
         _scene("swirl3d", 3, "swirling cube, L = 1 m, omega = 10/s about z (paper sec. 4.2.1)",
-               {"length": 1.0, "omega": 10.0},
-               {"particles.spacing": 0.05, "time.t_end": 0.5, "time.dt_max": 1e-2,
-                "gravity": [0.0, 0.0, 0.0]}, [], build_patch),
+               build_patch, {"length": 1.0, "omega": 10.0}, spacing=0.05, t_end=0.5, dt_max=1e-2),
         _scene("extrude3d", 3, "cube whose z > 0 half moves at -0.1 m/s along z (paper sec. 4.2.2)",
-               {"length": 1.0, "velocity": 0.1},
-               {"particles.spacing": 0.05, "time.t_end": 1.0, "time.dt_max": 5e-3,
-                "gravity": [0.0, 0.0, 0.0]}, [], build_patch),
+               build_patch, {"length": 1.0, "velocity": 0.1}, spacing=0.05, t_end=1.0,
+               dt_max=5e-3),
         _scene("elliptical_drop2d", 2, "elliptical drop, R = 1 m, A = 100/s (Monaghan 1994)",
-               {"radius": 1.0, "strain_rate": 100.0},
-               {"particles.spacing": 0.025, "time.t_end": 0.0076, "time.dt_max": 1e-4,
-                "gravity": [0.0, 0.0]}, [], build_drop),
+               build_drop, {"radius": 1.0, "strain_rate": 100.0}, spacing=0.025, t_end=0.0076,
+               dt_max=1e-4),
         _scene("hydrostatic2d", 2, "still water in a tank, H = 0.2 m (paper sec. 4.1.3)",
-               {"width": 0.2, "depth": 0.2},
-               {"particles.spacing": 0.005, "time.t_end": 1.0, "time.dt_max": 1e-3,
-                "gravity": [0.0, -9.8]}, ["gravity", "walls"], build_tank),
+               build_tank, {"width": 0.2, "depth": 0.2}, _TANK, spacing=0.005, t_end=1.0,
+               dt_max=1e-3),
         _scene("hydrostatic3d", 3, "still water in a square tank, H = 0.2 m",
-               {"width": 0.1, "depth": 0.2},
-               {"particles.spacing": 0.01, "time.t_end": 0.5, "time.dt_max": 1e-3,
-                "gravity": [0.0, -9.8, 0.0]}, ["gravity", "walls"], build_tank),
+               build_tank, {"width": 0.1, "depth": 0.2}, _TANK, spacing=0.01, t_end=0.5,
+               dt_max=1e-3),
         _scene("dambreak2d", 2, "collapsing water column 0.2 x 0.4 m in a 0.8 m tank",
-               {"column_width": 0.2, "column_height": 0.4, "tank_length": 0.8, "tank_height": 0.6},
-               {"particles.spacing": 0.01, "time.t_end": 0.5, "time.dt_max": 1e-3,
-                "gravity": [0.0, -9.8]}, ["gravity", "viscosity", "walls"], build_tank),
+               build_tank, dict(_DAMBREAK), ["gravity", "viscosity", "walls"], spacing=0.01,
+               t_end=0.5, dt_max=1e-3),
         _scene("dambreak3d", 3, "collapsing water column 0.2 x 0.4 x 0.1 m in a 0.8 m tank",
-               {"column_width": 0.2, "column_height": 0.4, "tank_length": 0.8, "tank_height": 0.6,
-                "tank_depth": 0.1},
-               {"particles.spacing": 0.02, "time.t_end": 0.5, "time.dt_max": 1e-3,
-                "gravity": [0.0, -9.8, 0.0]}, ["gravity", "viscosity", "walls"], build_tank),
+               build_tank, dict(_DAMBREAK, tank_depth=0.1), ["gravity", "viscosity", "walls"],
+               spacing=0.02, t_end=0.5, dt_max=1e-3),
         _scene("jet2d", 2, "2D liquid sheet jet, 0.5 mm nozzle, 20 m/s, into still air (sec. 4.3)",
-               dict(_JET_GEOMETRY),
-               {"particles.spacing": 5e-5, "time.t_end": 5e-5, "time.dt_max": 5e-7,
-                "gravity": [0.0, 0.0]},
-               ["viscosity", "surface_tension", "walls", "gas", "inflow"], build_jet),
+               build_jet, dict(_JET_GEOMETRY), _JET_EFFECTS, spacing=5e-5, t_end=5e-5,
+               dt_max=5e-7),
         _scene("jet3d", 3, "square liquid jet, 0.5 x 0.5 mm nozzle, 20 m/s, into still air (sec. 4.3)",
-               dict(_JET_GEOMETRY),
-               {"particles.spacing": 5e-5, "time.t_end": 5e-5, "time.dt_max": 5e-7,
-                "gravity": [0.0, 0.0, 0.0]},
-               ["viscosity", "surface_tension", "walls", "gas", "inflow"], build_jet),
+               build_jet, dict(_JET_GEOMETRY), _JET_EFFECTS, spacing=5e-5, t_end=5e-5,
+               dt_max=5e-7),
     ]
 }
