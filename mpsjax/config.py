@@ -115,6 +115,10 @@ DEFAULTS = {
         "alpha_large": 0.5,          # liquid volume fraction above which: large interface (IB)
         "free_ratio": 0.3,           # surface particle with n < free_ratio n0: free particle (drag)
     },
+    "runtime": {                     # where a run starts (mpsjax/runtime.py, docs/performance.md)
+        "compilation_cache": None,   # XLA cache directory | false; None: $MPSJAX_CACHE_DIR or
+                                     # ~/.cache/mpsjax/xla ($XDG_CACHE_HOME)
+    },
     "geometry": {},                  # scene-specific keys, checked by the scene builder
 }
 
@@ -277,6 +281,10 @@ def validate(cfg: dict) -> None:
             "CG stalls at a relative residual of ~1e-6 to 1e-4, growing with the resolution); use "
             f">= {FLOAT32_TOLERANCE_MIN:g} (default 1e-5) or precision: float64")
     _num(cfg, "pressure.max_iterations", 1, integer=True)
+    cc = cfg["runtime"]["compilation_cache"]
+    if not (cc is None or cc is False or (isinstance(cc, str) and cc.strip())):
+        raise ConfigError("runtime.compilation_cache: must be a directory or false, "
+                          f"got {cc!r}")
     _surface_section(cfg)
     _num(cfg, "pressure.ecs_gamma", 0, 1, lo_open=True)
     _num(cfg, "pressure.gc_det_min", 0)

@@ -31,19 +31,15 @@ import math
 import jax
 import jax.numpy as jnp
 
-from jax_cfd.base import (
-    advection,
-    array_utils,
-    boundaries,
-    equations,
-    fast_diagonalization,
-    grids,
-)
-
-from . import jaxcfd_compat
+from . import jaxcfd_compat, lazy
 from .errors import ConfigError
 
-jaxcfd_compat.install()   # on jax-cfd's modules only (jax itself is left as it is)
+# jax-cfd is imported when a gas scene first uses it; its shims are installed right then, on
+# jax-cfd's modules only (jax itself is left as it is)
+advection, array_utils, boundaries, equations, fast_diagonalization, grids = (
+    lazy.module(f"jax_cfd.base.{m}", jaxcfd_compat.install)
+    for m in ("advection", "array_utils", "boundaries", "equations", "fast_diagonalization",
+              "grids"))
 
 BOUNDARIES = ("periodic", "wall", "outflow")   # per axis; "wall"/"outflow" also per side
 SIDES = ("wall", "outflow")

@@ -13,20 +13,23 @@ from typing import Dict, Optional
 
 import numpy as np
 
+from . import lazy
 
-def elliptical_drop(t, radius=1.0, strain_rate=100.0, steps=20000):
+integrate = lazy.module("scipy.integrate")   # only the drop's exact solution needs it
+
+
+def elliptical_drop(t, radius=1.0, strain_rate=100.0):
     """Semi-axes (a, b) of Monaghan's (1994) elliptical drop at time t: a' = A a, b' = -A b,
-    A' = A^2 (b^2 - a^2)/(a^2 + b^2), a(0) = b(0) = R (classical RK4)."""
-    def f(y):
+    A' = A^2 (b^2 - a^2)/(a^2 + b^2), a(0) = b(0) = R (DOP853, relative tolerance 1e-12)."""
+    def f(_, y):
         a, b, A = y
-        return np.array([A * a, -A * b, A * A * (b * b - a * a) / (a * a + b * b)])
+        return [A * a, -A * b, A * A * (b * b - a * a) / (a * a + b * b)]
 
-    y = np.array([radius, radius, strain_rate], float)
-    h = t / steps
-    for _ in range(steps):
-        k1 = f(y); k2 = f(y + h / 2 * k1); k3 = f(y + h / 2 * k2); k4 = f(y + h * k3)
-        y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return float(y[0]), float(y[1])
+    if t == 0:
+        return float(radius), float(radius)
+    sol = integrate.solve_ivp(f, (0.0, float(t)), [radius, radius, strain_rate], method="DOP853",
+                    rtol=1e-12, atol=1e-12 * radius)
+    return float(sol.y[0, -1]), float(sol.y[1, -1])
 
 
 def swirl_initial_pressure(x, y, length, omega, density, terms=200):

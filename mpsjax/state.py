@@ -4,7 +4,7 @@ from __future__ import annotations
 import dataclasses
 
 import jax
-import jax.numpy as jnp
+import numpy as np
 
 # Particle kinds (paper: fluid; wall particles take part in the PPE; dummy particles only
 # complete the number density of wall particles).
@@ -48,21 +48,23 @@ class State:
 
 
 def make_state(position, velocity, kind, dtype, active=None) -> State:
-    """Build a State from numpy arrays (pressure zero, number density filled by the scene)."""
-    position = jnp.asarray(position, dtype)
+    """Build a State from numpy arrays (pressure zero, number density filled by the scene); the
+    arrays are made on the host and put on the device (no op-by-op jax work)."""
+    position = np.asarray(position)
     n = position.shape[0]
-    kind = jnp.asarray(kind, jnp.int32)
-    active = jnp.ones(n, bool) if active is None else jnp.asarray(active, bool)
-    flag = jnp.where(kind == FLUID, B_INTERNAL, B_WALL).astype(jnp.int32)
-    return State(
-        position=position,
-        velocity=jnp.asarray(velocity, dtype),
-        pressure=jnp.zeros(n, dtype),
-        number_density=jnp.zeros(n, dtype),
-        n_init=jnp.zeros(n, dtype),
+    kind = np.asarray(kind, np.int32)
+    active = np.ones(n, bool) if active is None else np.asarray(active, bool)
+    flag = np.where(kind == FLUID, B_INTERNAL, B_WALL).astype(np.int32)
+    zeros = np.zeros(n, dtype)
+    return jax.device_put(State(
+        position=position.astype(dtype),
+        velocity=np.asarray(velocity).astype(dtype),
+        pressure=zeros,
+        number_density=zeros,
+        n_init=zeros,
         kind=kind,
         active=active,
         flag=flag,
-        time=jnp.zeros((), dtype),
-        dt=jnp.zeros((), dtype),
-    )
+        time=np.zeros((), dtype),
+        dt=np.zeros((), dtype),
+    ))

@@ -94,24 +94,34 @@ def test_no_function_is_longer_than_80_lines():
 
 
 SIDE_EFFECTS = r"""
-import json, jax
-before = (jax.config.jax_enable_x64, hasattr(jax, "tree_map"), getattr(jax, "tree_map", None))
+import json, sys, jax
+def now():
+    return (jax.config.jax_enable_x64, hasattr(jax, "tree_map"), getattr(jax, "tree_map", None),
+            jax.config.jax_compilation_cache_dir, jax.config.jax_persistent_cache_min_compile_time_secs)
+before = now()
 import mpsjax
-after_pkg = (jax.config.jax_enable_x64, hasattr(jax, "tree_map"), getattr(jax, "tree_map", None))
+after_pkg = now()
 import mpsjax.gas, mpsjax.coupling, mpsjax.sweep, mpsjax.calibration  # noqa: E401
-after_gas = (jax.config.jax_enable_x64, hasattr(jax, "tree_map"), getattr(jax, "tree_map", None))
+after_gas = now()
+lazy = [m for m in ("jax_cfd", "scipy.integrate", "scipy.spatial", "matplotlib", "vtk", "orbax",
+                    "optax", "jax_md") if m in sys.modules]
+mpsjax.gas.grids.Grid       # the first use of jax-cfd imports it and installs the shims
 import jax_cfd.base.grids as grids   # the shims act on jax-cfd's modules only
-print(json.dumps(dict(same=[after_pkg == before, after_gas == before], x64=before[0],
+print(json.dumps(dict(same=[after_pkg == before, after_gas == before, now() == before],
+                      x64=before[0], lazy=lazy,
                       cfd_tree_map=grids.jax.tree_map is jax.tree_util.tree_map)))
 """
 
 
 def test_importing_the_package_changes_nothing_process_wide():
-    """After ``import mpsjax`` (and the gas modules) jax_enable_x64 and jax.tree_map are what
-    they were before (a fresh process, so that other tests' settings do not interfere); jax-cfd
-    still finds its jax.tree_map."""
+    """After ``import mpsjax`` (and the gas modules) jax_enable_x64, jax.tree_map and the
+    compilation cache settings are what they were before (a fresh process, so that other tests'
+    settings do not interfere); jax-cfd, scipy's integrators and k-d tree, matplotlib, VTK,
+    orbax, optax and jax-md are not imported yet (lazy); once mpsjax uses jax-cfd, jax-cfd
+    finds its jax.tree_map."""
     out = subprocess.run([sys.executable, "-c", SIDE_EFFECTS], capture_output=True, text=True,
                          cwd=ROOT, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     r = json.loads(out.stdout.strip().splitlines()[-1])
-    assert r["same"] == [True, True] and r["x64"] is False and r["cfd_tree_map"], r
+    assert r["same"] == [True, True, True] and r["x64"] is False and r["cfd_tree_map"], r
+    assert r["lazy"] == [], r
