@@ -28,7 +28,7 @@ import numpy as np
 from jax.ad_checkpoint import checkpoint_name
 
 from . import neighbors
-from .model import Model
+from .model import Model, control, with_controls
 from .rows import Row, merge
 from .state import FLUID, State
 from .step import StepInfo, make_step
@@ -143,15 +143,17 @@ def fluid_speed(state: State):
     return jnp.sqrt(jnp.max(jnp.where(fluid, jnp.sum(state.velocity**2, -1), 0.0)))
 
 
-def courant_dt(model: Model, nu, speed):
+def courant_dt(model: Model, nu, speed, params=None):
     """(dt, limit): limit = min(courant l0 / speed, viscous_number l0^2 / nu), dt = min(limit,
-    dt_max)."""
+    dt_max); courant, viscous_number and dt_max from ``params`` where they carry them
+    (``model.with_controls``: traced), else the model's."""
+    params = {} if params is None else params
+    courant, vn, dt_max = (control(params, model, k) for k in ("courant", "viscous_number", "dt_max"))
     tiny = jnp.finfo(jnp.result_type(speed)).tiny
-    dt_c = model.courant * model.spacing / jnp.maximum(speed, tiny)
-    dt_v = jnp.where(nu > 0, model.viscous_number * model.spacing**2 / jnp.where(nu > 0, nu, 1.0),
-                     jnp.inf)
+    dt_c = courant * model.spacing / jnp.maximum(speed, tiny)
+    dt_v = jnp.where(nu > 0, vn * model.spacing**2 / jnp.where(nu > 0, nu, 1.0), jnp.inf)
     limit = jnp.minimum(dt_c, dt_v)
-    return jnp.minimum(limit, model.dt_max), limit
+    return jnp.minimum(limit, dt_max), limit
 
 
 def courant_rule(model: Model):
@@ -159,7 +161,7 @@ def courant_rule(model: Model):
     sharing the remainder (a sliver of a last step would give a spurious pressure spike: the
     projection's pressure scales with 1/dt times the divergence left in u*)."""
     def rule(params, state, t_target):
-        dt, limit = courant_dt(model, params["viscosity"], fluid_speed(state))
+        dt, limit = courant_dt(model, params["viscosity"], fluid_speed(state), params)
         rem = t_target - state.time
         return jnp.where(rem <= dt, rem, jnp.where(rem < 2 * dt, 0.5 * rem, dt)), limit
     return rule
@@ -185,7 +187,7 @@ def chunked_dt(model: Model, nu: float, speed: float, t_end: float, length: int)
 
 # -- the step body -----------------------------------------------------------------------------
 
-def _detect(model, limits, seen: State, info, dt_limit, system_code, n0):
+def _detect(model, params, limits, seen: State, info, dt_limit, system_code, n0):
     """(code, pmax, umax, nmax) of the divergence detector on the particles after a step."""
     fluid = seen.active & (seen.kind == FLUID)
     finite = (jnp.all(jnp.isfinite(seen.position)) & jnp.all(jnp.isfinite(seen.velocity))
@@ -194,7 +196,7 @@ def _detect(model, limits, seen: State, info, dt_limit, system_code, n0):
     umax = fluid_speed(seen)
     nmax = jnp.max(jnp.where(fluid, seen.number_density, 0.0)) / n0
     code = jnp.asarray(RUNNING, jnp.int32)
-    for cond, k in ((nmax > limits.n_ratio_max, N_RANGE), (dt_limit < model.dt_min, DT_MIN),
+    for cond, k in ((nmax > limits.n_ratio_max, N_RANGE), (dt_limit < control(params, model, "dt_min"), DT_MIN),
                     (umax > limits.velocity_max, U_BLOWUP), (pmax > limits.pressure_max, P_BLOWUP),
                     (system_code != RUNNING, system_code), (~info.solve.converged, CG_FAIL),
                     (~finite, NONFINITE)):
@@ -226,7 +228,7 @@ def make_body(system: System, limits: Limits, diagnostics: Optional[Callable] = 
         adv = system.advance(params, s, c.aux, nbrs, dt)
         info = adv.info
         valid = neighbors.still_valid(nbrs, jax.lax.stop_gradient(info.position_star), act)
-        code, finite, pmax, umax, nmax = _detect(model, limits, adv.seen, info, dt_limit,
+        code, finite, pmax, umax, nmax = _detect(model, params, limits, adv.seen, info, dt_limit,
                                                  adv.code, n0)
         code = jnp.where((code == RUNNING) & (adv.seen.time >= t_target - eps_t), DONE, code)
         # a list that missed pairs: redo the chunk -- unless the values are non-finite (diverged,
@@ -275,6 +277,21 @@ def make_chunk(system: System, rule: Callable, limits: Limits, length: int):
         t_target = jnp.asarray(t_target, c.state.time.dtype)
         return jax.lax.scan(lambda c, _: body(params, c, t_target), c, None, length=length)
 
+    return chunk
+
+
+def limit_values(limits: Limits, dtype):
+    """The detector limits as arrays (t_end, pressure_max, velocity_max, n_ratio_max)."""
+    return tuple(jnp.asarray(getattr(limits, f.name), dtype) for f in dataclasses.fields(Limits))
+
+
+def make_stop_chunk(system: System, rule: Callable, length: int):
+    """``make_chunk`` with traced limits: a jitted ``chunk(params, carry, stop)``, ``stop`` =
+    (t_target, ``limit_values(limits)``), so a new t_end or divergence limit compiles nothing."""
+    @jax.jit
+    def chunk(params, c: Carry, stop):
+        t_target, lim = stop
+        return make_chunk(system, rule, Limits(*lim), length)(params, c, t_target)
     return chunk
 
 
@@ -447,8 +464,14 @@ def simulate(system: System, rule: Callable, params, state: State, limits: Limit
         run = RunState(init_carry(state, nbrs, aux), [], 0)
     else:
         run = dataclasses.replace(resume, rows=list(resume.rows))
-    chunk = make_chunk(system, rule, limits, chunk_length)
-    run, ending = run_loop(chunk, params, run, stop_times(limits.t_end, output_times),
+    # the run controls and limits are traced values: a new alpha, beta, c_s, viscosity, t_end,
+    # Courant number or tolerance compiles nothing new (persistent cache: runtime.py)
+    dtype = state.position.dtype
+    params = with_controls(params, model, dtype)
+    lim = limit_values(limits, dtype)
+    stops = [(jnp.asarray(t, dtype), lim) for t in stop_times(limits.t_end, output_times)]
+    chunk = make_stop_chunk(system, rule, chunk_length)
+    run, ending = run_loop(chunk, params, run, stops,
                            regrow(model.r_search, factor),
                            Hooks(progress, on_output, after_chunk), max_reallocations)
     return result(run, ending)

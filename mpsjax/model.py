@@ -73,3 +73,26 @@ def make_params(density, viscosity, gravity, alpha, beta, sound_speed, dtype,
         surface_tension=jnp.asarray(surface_tension, dtype),
         shifting=jnp.asarray(shifting, dtype),
     )
+
+
+# Run controls that do not change a shape: the driver passes them in the parameter pytree
+# (traced), so a new Courant number, step bound or CG tolerance compiles nothing (issue 15).
+CONTROLS = {"courant": "courant", "viscous_number": "viscous_number", "dt_max": "dt_max",
+            "dt_min": "dt_min", "tolerance": "cg_tolerance"}
+
+
+def with_controls(params, model: Model, dtype):
+    """``params`` with ``model``'s run controls (``CONTROLS``) added as arrays where absent."""
+    return {**{k: jnp.asarray(getattr(model, f), dtype) for k, f in CONTROLS.items()}, **params}
+
+
+def control(params, model: Model, name):
+    """Run control ``name``: the traced value the params carry (``with_controls``), else the
+    model's static one (a step called by hand, the rollout)."""
+    return params[name] if name in params else getattr(model, CONTROLS[name])
+
+
+def without_controls(model: Model) -> Model:
+    """``model`` with its run controls at fixed values: equal for models that compile alike."""
+    return dataclasses.replace(model, **{f: 0.0 for f in CONTROLS.values()})
+

@@ -19,7 +19,7 @@ from . import operators as op
 from . import pressure
 from . import surface as fs
 from .effects import CORRECTIONS, EFFECTS
-from .model import Model
+from .model import Model, control
 from .state import B_INTERNAL, B_SURFACE, B_WALL, DUMMY, FLUID, State
 from .surface_tension import laplace_pressure
 
@@ -69,7 +69,8 @@ def _solve(model, params, state, p1, pm, x_star, rhs, surface, s_ind, unknown):
     known = None
     if "surface_tension" in model.effects:   # Laplace pressure on the free surface
         known = laplace_pressure(model, params, state, p1, surface)
-    p, info = pressure.solve(a, p1.j, unknown, rhs, state.pressure, model.cg_tolerance,
+    tol = control(params, model, "tolerance")      # traced when the driver runs it
+    p, info = pressure.solve(a, p1.j, unknown, rhs, state.pressure, tol,
                              model.cg_max_iterations, coarse, known, penalty)
     # named for remat policies (mpsjax.rollout): a rematerialised step can keep the solution
     # instead of repeating the CG

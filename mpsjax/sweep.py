@@ -34,6 +34,7 @@ from . import driver, neighbors
 from .api import build
 from .config import ConfigError, apply_set, load_config, validate
 from .io import atomic_write_text, save_figure
+from .model import with_controls, without_controls
 from .rows import merge
 
 
@@ -87,7 +88,8 @@ def build_members(cfgs):
     if b0.config["neighbors"]["backend"] != "hash":
         raise ConfigError("neighbors.backend: a sweep needs the 'hash' backend")
     for b in bs[1:]:
-        if b.model != b0.model or b.state.position.shape != b0.state.position.shape or \
+        if without_controls(b.model) != without_controls(b0.model) or \
+                b.state.position.shape != b0.state.position.shape or \
                 set(b.probes) != set(b0.probes) or \
                 not np.array_equal(np.asarray(b.state.kind), np.asarray(b0.state.kind)):
             raise ConfigError("--param: the swept settings change the compiled model (particles, "
@@ -172,11 +174,9 @@ def run_batch(members, max_reallocations=20, log=None, size=None, cache=None):
         system, rule = driver.mps_system(model, b0.probes), driver.courant_rule(model)
         length = int(cfg0["time"]["chunk"])
 
-        def member_chunk(params, carry, lim):
-            return driver.make_chunk(system, rule, driver.Limits(*lim), length)(params, carry, lim[0])
-
-        cache["vchunk"] = jax.jit(jax.vmap(member_chunk))
-    params = _stack([b.params for b in members])
+        cache["vchunk"] = jax.jit(jax.vmap(driver.make_stop_chunk(system, rule, length)))
+    # each member's run controls (Courant, dt bounds, tolerance) are its own traced values
+    params = _stack([with_controls(b.params, b.model, dtype) for b in members])
     lims = tuple(jnp.asarray([getattr(b.limits, f) for b in members], dtype)
                  for f in ("t_end", "pressure_max", "velocity_max", "n_ratio_max"))
     states = [b.state for b in members]
@@ -190,7 +190,7 @@ def run_batch(members, max_reallocations=20, log=None, size=None, cache=None):
                              f"sweep: {int(np.sum(np.asarray(c.code) == driver.RUNNING))} of {nb} "
                              f"members running, t = {float(np.max(np.asarray(c.state.time))):.4g} s"
                              " (furthest member)")))
-    run, ending = driver.run_loop(cache["vchunk"], params, run, [lims],
+    run, ending = driver.run_loop(cache["vchunk"], params, run, [(lims[0], lims)],
                                   _batch_regrow(model, factor), hooks, max_reallocations, put,
                                   cache.setdefault("compiled", {}))
     results = [_member(run, i, ending) for i in range(nb - pad)]

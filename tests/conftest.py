@@ -1,3 +1,4 @@
+import os
 import sys
 from pathlib import Path
 
@@ -10,8 +11,18 @@ import jax  # noqa: E402
 # for a float64 config; tests that build states by hand need it from the start)
 jax.config.update("jax_enable_x64", True)
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 import mpsjax  # noqa: E402,F401
+from mpsjax import runtime  # noqa: E402
+
+# one persistent XLA compilation cache for the whole suite, shared by the xdist workers and the
+# CLI subprocesses (through the environment) and kept between sessions: tests that compile the
+# same program (the same scene at the same size, whatever its t_end, Courant or alpha) compile
+# it once.  MPSJAX_TEST_CACHE_DIR moves it (0: off); docs/performance.md
+os.environ[runtime.ENV] = os.environ.get("MPSJAX_TEST_CACHE_DIR",
+                                         str(ROOT / ".pytest_cache" / "mpsjax-xla"))
+runtime.use_compilation_cache()
 
 
 def lattice(n, d, l0=1.0):
