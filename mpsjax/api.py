@@ -165,8 +165,8 @@ def initial_number_density(position, active, dtype, model: Model):
     r_e: host neighbour search (``pairs_within``), one jitted sum."""
     act = np.asarray(active, bool)
     idx = pairs_within(position, act, model.re_n)
-    return _number_density(jnp.asarray(position, dtype), jnp.asarray(idx), jnp.asarray(act),
-                           model.kernel, model.re_n, model.far)
+    x, idx, act = jax.device_put((np.asarray(position, dtype), idx, act))
+    return _number_density(x, idx, act, model.kernel, model.re_n, model.far)
 
 
 def simulate(cfg_or_built, progress=None, **hooks) -> Result:

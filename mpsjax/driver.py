@@ -87,8 +87,8 @@ class Carry:
 
 
 def init_carry(state, nbrs, aux=None) -> Carry:
-    z = jnp.asarray(0, jnp.int32)
-    return Carry(state, nbrs, z, z, z, z, jnp.zeros((), state.pressure.dtype), aux)
+    z, p = jax.device_put((np.int32(0), np.zeros((), state.pressure.dtype)))  # no eager ops
+    return Carry(state, nbrs, z, z, z, z, p, aux)
 
 
 @jax.tree_util.register_dataclass
@@ -282,7 +282,8 @@ def make_chunk(system: System, rule: Callable, limits: Limits, length: int):
 
 def limit_values(limits: Limits, dtype):
     """The detector limits as arrays (t_end, pressure_max, velocity_max, n_ratio_max)."""
-    return tuple(jnp.asarray(getattr(limits, f.name), dtype) for f in dataclasses.fields(Limits))
+    return jax.device_put(tuple(np.asarray(getattr(limits, f.name), dtype)
+                                for f in dataclasses.fields(Limits)))
 
 
 def make_stop_chunk(system: System, rule: Callable, length: int):
@@ -469,7 +470,8 @@ def simulate(system: System, rule: Callable, params, state: State, limits: Limit
     dtype = state.position.dtype
     params = with_controls(params, model, dtype)
     lim = limit_values(limits, dtype)
-    stops = [(jnp.asarray(t, dtype), lim) for t in stop_times(limits.t_end, output_times)]
+    stops = [(jax.device_put(np.asarray(t, dtype)), lim)
+             for t in stop_times(limits.t_end, output_times)]
     chunk = make_stop_chunk(system, rule, chunk_length)
     run, ending = run_loop(chunk, params, run, stops,
                            regrow(model.r_search, factor),

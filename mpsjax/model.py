@@ -5,7 +5,9 @@ from __future__ import annotations
 import dataclasses
 from typing import Tuple
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 
 from . import kernels, operators
 from .scheme import Scheme
@@ -63,16 +65,10 @@ def make_params(density, viscosity, gravity, alpha, beta, sound_speed, dtype,
     """The continuous parameters of a run as a pytree of arrays (differentiable, vmappable);
     ``surface_tension`` is sigma [N/m] of the 'surface_tension' effect, ``shifting`` the
     coefficient A of the 'shifting' effect."""
-    return dict(
-        density=jnp.asarray(density, dtype),
-        viscosity=jnp.asarray(viscosity, dtype),
-        gravity=jnp.asarray(gravity, dtype),
-        alpha=jnp.asarray(alpha, dtype),
-        beta=jnp.asarray(beta, dtype),
-        sound_speed=jnp.asarray(sound_speed, dtype),
-        surface_tension=jnp.asarray(surface_tension, dtype),
-        shifting=jnp.asarray(shifting, dtype),
-    )
+    values = dict(density=density, viscosity=viscosity, gravity=gravity, alpha=alpha, beta=beta,
+                  sound_speed=sound_speed, surface_tension=surface_tension, shifting=shifting)
+    # made on the host and put on the device: no op-by-op jax work
+    return jax.device_put({k: np.asarray(v, dtype) for k, v in values.items()})
 
 
 # Run controls that do not change a shape: the driver passes them in the parameter pytree
@@ -83,7 +79,8 @@ CONTROLS = {"courant": "courant", "viscous_number": "viscous_number", "dt_max": 
 
 def with_controls(params, model: Model, dtype):
     """``params`` with ``model``'s run controls (``CONTROLS``) added as arrays where absent."""
-    return {**{k: jnp.asarray(getattr(model, f), dtype) for k, f in CONTROLS.items()}, **params}
+    own = jax.device_put({k: np.asarray(getattr(model, f), dtype) for k, f in CONTROLS.items()})
+    return {**own, **params}
 
 
 def control(params, model: Model, name):
