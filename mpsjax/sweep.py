@@ -4,7 +4,9 @@ parameter values run as one jitted, ``vmap``ped batch.
 Every member is the config with its grid values applied (``--set`` semantics), built by
 ``mpsjax.build``; members must share the compiled model (same particles, scheme, solver
 settings), and may differ in the continuous parameters (alpha, beta, c_s, density, viscosity,
-gravity), the initial state (e.g. geometry.omega) and the divergence limits / t_end.  Each member
+gravity), the run controls (time.courant, time.dt_max, time.dt_min, time.viscous_number,
+pressure.tolerance: traced, model.CONTROLS), the initial state (e.g. geometry.omega) and the
+divergence limits / t_end.  Each member
 runs integrate.make_chunk -- the very chunk ``mpsjax run`` uses, with its own Courant dt and
 divergence detector -- under ``jax.vmap``; the batch axis is sharded over the available devices
 (``jax.sharding``; e.g. XLA_FLAGS=--xla_force_host_platform_device_count=2 on CPU) and cut into
