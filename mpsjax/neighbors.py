@@ -137,24 +137,75 @@ def _dist2(x, j, xi):
     return d2
 
 
-def _build_hash(position, active, cutoff, capacity, bucket_capacity, table_size):
-    """Cell-list build over a hashed infinite grid; returns (idx, max_count, max_bucket)."""
-    n = position.shape[0]
+# candidate entries (query x 3^d x bucket slots) evaluated at once: the temporaries of a search
+# are ~40 bytes per entry, so a block holds ~80 MB whatever N is (issue 15, docs/benchmarks.md)
+BLOCK_ENTRIES = 1 << 21
+
+
+def _map_blocks(fn, query, per_query):
+    """``fn(q, real_q)`` over blocks of the query indices ``query`` (M,), concatenated along the
+    first axis: the (block, 3^d, B) candidate temporaries of one block at a time, never
+    (M, 3^d, B).  ``real_q`` marks the padding of the last block (q = 0 there)."""
+    m = query.shape[0]
+    block = int(min(m, max(64, BLOCK_ENTRIES // max(per_query, 1))))
+    nb = -(-m // block)
+    pad = nb * block - m
+    q = jnp.concatenate([query, jnp.zeros(pad, query.dtype)]).reshape(nb, block)
+    real = (jnp.arange(nb * block) < m).reshape(nb, block)
+    out = jax.lax.map(lambda qr: fn(*qr), (q, real))
+    return jax.tree_util.tree_map(lambda v: v.reshape((nb * block,) + v.shape[2:])[:m], out)
+
+
+def _candidates(position, active, grid, q, real_q, radius, bucket_capacity, table_size):
+    """Candidates (M, 3^d B) of the query particles ``q`` and the mask of those closer than
+    ``radius`` (of real queries, ``real_q``)."""
+    cand, real = _near(grid, active, q, bucket_capacity, table_size)
+    ok = real & real_q[:, None, None] & (_dist2(position, cand, position[q][:, None, None, :])
+                                         < radius * radius)
+    return cand, ok
+
+
+def _counts(position, active, cutoff, r_search, bucket_capacity, table_size):
+    """Per particle: the neighbours within ``cutoff`` and within ``r_search``, and the largest
+    bucket (exact while no bucket holds more than ``bucket_capacity``), block by block."""
+    n, d = position.shape
     grid = _grid(position, active, cutoff, table_size)
-    cand, real = _near(grid, active, None, bucket_capacity, table_size)
-    ok = real & (_dist2(position, cand, position[:, None, None, :]) < cutoff * cutoff)
-    rank = _inclusive_rank(ok).reshape(n, -1) - 1
-    ok = ok.reshape(n, -1)
-    cand = cand.reshape(n, -1)
-    counts = jnp.sum(ok, axis=1)
-    # scatter into a flat array: valid targets are unique, the rest fall off the end
-    lin = jnp.where(ok & (rank < capacity), jnp.arange(n)[:, None] * capacity + rank, n * capacity)
-    idx = jnp.full((n * capacity,), n, jnp.int32).at[lin.reshape(-1)].set(
-        cand.reshape(-1).astype(jnp.int32), mode="drop", unique_indices=True).reshape(n, capacity)
+
+    def fn(q, real_q):
+        cand, ok = _candidates(position, active, grid, q, real_q, cutoff, bucket_capacity,
+                               table_size)
+        tight = ok & (_dist2(position, cand, position[q][:, None, None, :]) < r_search * r_search)
+        return jnp.sum(ok, axis=(1, 2)), jnp.sum(tight, axis=(1, 2))
+
+    c, t = _map_blocks(fn, jnp.arange(n), 3 ** d * bucket_capacity)
+    return jnp.max(c), jnp.max(t), jnp.max(grid[3])
+
+
+_counts_jit = jax.jit(_counts, static_argnums=(2, 3, 4, 5))
+
+
+def _build_hash(position, active, cutoff, capacity, bucket_capacity, table_size):
+    """Cell-list build over a hashed infinite grid, block by block (``_map_blocks``); returns
+    (idx, max_count, max_bucket)."""
+    n, d = position.shape
+    grid = _grid(position, active, cutoff, table_size)
+
+    def fn(q, real_q):
+        cand, ok = _candidates(position, active, grid, q, real_q, cutoff, bucket_capacity,
+                               table_size)
+        m = q.shape[0]
+        rank = _inclusive_rank(ok).reshape(m, -1) - 1
+        ok = ok.reshape(m, -1)
+        # scatter into a flat array: valid targets are unique, the rest fall off the end
+        lin = jnp.where(ok & (rank < capacity), jnp.arange(m)[:, None] * capacity + rank,
+                        m * capacity)
+        idx = jnp.full((m * capacity,), n, jnp.int32).at[lin.reshape(-1)].set(
+            cand.reshape(m, -1).reshape(-1).astype(jnp.int32), mode="drop",
+            unique_indices=True).reshape(m, capacity)
+        return idx, jnp.sum(ok, axis=1)
+
+    idx, counts = _map_blocks(fn, jnp.arange(n), 3 ** d * bucket_capacity)
     return idx, jnp.max(counts).astype(jnp.int32), jnp.max(grid[3]).astype(jnp.int32)
-
-
-_build_hash_jit = jax.jit(_build_hash, static_argnums=(2, 3, 4, 5))
 
 
 def _rebuild(nbrs: NeighborList, position, active) -> NeighborList:
@@ -303,23 +354,28 @@ def _check(nbrs: NeighborList, position, active, velocity=None, dt=0.0):
     def search():
         q = jnp.nonzero(best_mask, size=m_cap, fill_value=0)[0]
         grid = _grid(0.5 * (x + x_hat), active, nbrs.cutoff, nbrs.table_size)
-        cand, real = _near(grid, active, q, nbrs.bucket_capacity, nbrs.table_size)
-        rows = nbrs.idx[q]
-        j = jnp.minimum(rows, n - 1)
+        d = x.shape[1]
 
-        def near(j, sh):  # close now or after the move; j (M, ...) with sh its broadcast shape
+        def near(q, j, sh):  # close now or after the move; j (M, ...) with sh its broadcast shape
             close = _dist2(x, j, x[q].reshape(sh)) < r_s * r_s
             if not moving:
                 return close
             r_move = r_s + 0.25 * dt * jnp.sqrt(_dist2(u, j, u[q].reshape(sh)))
             return close | (_dist2(x_hat, j, x_hat[q].reshape(sh)) < r_move * r_move)
 
-        d = x.shape[1]
-        found = jnp.sum(real & near(cand, (m_cap, 1, 1, d)), axis=(1, 2))
-        listed = jnp.sum((rows < n) & active[j] & near(j, (m_cap, 1, d)), axis=1)
+        def fn(q, real_q):   # one block of movers (_map_blocks): none missing from its row
+            m = q.shape[0]
+            cand, real = _near(grid, active, q, nbrs.bucket_capacity, nbrs.table_size)
+            rows = nbrs.idx[q]
+            j = jnp.minimum(rows, n - 1)
+            found = jnp.sum(real & near(q, cand, (m, 1, 1, d)), axis=(1, 2))
+            listed = jnp.sum((rows < n) & active[j] & near(q, j, (m, 1, d)), axis=1)
+            return ~real_q | (found <= listed)
+
+        fine = _map_blocks(fn, q, 3 ** d * nbrs.bucket_capacity)
         real_q = jnp.arange(m_cap) < best_count
         complete = jnp.max(grid[3]) <= nbrs.bucket_capacity
-        return complete & jnp.all(jnp.where(real_q, found <= listed, True))
+        return complete & jnp.all(jnp.where(real_q, fine, True))
 
     # no movers: valid; movers beyond what can be searched: invalid
     return jax.lax.cond((best_count > 0) & possible, search, lambda: best_count == 0)
@@ -357,9 +413,8 @@ def allocate(position, active, r_search, skin, capacity_factor=1.5, backend="has
     # exact measurement with generous capacities, then spare room on top
     hashes = np.asarray(_hash(_cells(position, cutoff), table))[np.asarray(active)]
     probe_b = int(np.max(np.bincount(hashes, minlength=1)))
-    idx, mc, mb = _build_hash_jit(position, active, cutoff, max(1, 3 ** d * probe_b), probe_b, table)
-    mc, mb = int(mc), int(mb)
-    mt = _tight_count(idx, position, r_search)  # for the per-step compacted lists
+    mc, mt, mb = (int(v) for v in _counts_jit(position, active, cutoff, float(r_search),
+                                               probe_b, table))  # mt: the compacted lists
     cap = max(4, math.ceil(mc * capacity_factor))
     bcap = max(4, math.ceil(mb * capacity_factor))
     tcap = max(4, math.ceil(mt * capacity_factor))
