@@ -41,12 +41,13 @@ def pairs(position, idx, active, far) -> Pairs:
     valid = idx < n
     jj = jnp.where(valid, idx, 0)
     valid = valid & active[jj] & active[:, None]
-    rij = take(position, jj) - position[:, None, :]
-    r2 = jnp.sum(rij * rij, axis=-1)
+    # one component at a time, stacked once: (N, K, d) is materialised only as the result
+    comp = [position[:, a][jj] - position[:, a][:, None] for a in range(position.shape[1])]
+    r2 = sum(c * c for c in comp)
     # sqrt of a tiny floor: finite value and derivative for coincident particles
     r = jnp.sqrt(jnp.maximum(r2, jnp.finfo(position.dtype).tiny))
     r = jnp.where(valid, r, far)
-    rij = jnp.where(valid[..., None], rij, 0.0)
+    rij = jnp.stack([jnp.where(valid, c, 0.0) for c in comp], axis=-1)
     return Pairs(j=jj, rij=rij, r=r, valid=valid)
 
 
@@ -59,12 +60,18 @@ def compact(position, idx, active, radius, capacity, far):
     geometry instead made XLA recompute it inside every gather: 3x slower on CPU).  Returns
     (pairs, overflow): overflow is True if some particle has more than ``capacity`` such
     neighbours (the step must then be discarded)."""
-    p = pairs(position, idx, active, far)
-    n = p.j.shape[0]
-    keep = p.valid & (p.r < radius)
+    n = position.shape[0]
+    valid = idx < n
+    jj = jnp.where(valid, idx, 0)
+    # |r_ij| on the skin list from scalar gathers, the same rounding as ``pairs`` but never the
+    # (N, K, d) pair vectors (the step's largest temporary in 3D)
+    r2 = sum((position[:, a][jj] - position[:, a][:, None]) ** 2 for a in range(position.shape[1]))
+    r = jnp.sqrt(jnp.maximum(r2, jnp.finfo(position.dtype).tiny))
+    keep = valid & active[jj] & active[:, None] & (r < radius)
     rank = jnp.cumsum(keep, axis=1, dtype=jnp.int32) - 1
     counts = jnp.sum(keep, axis=1)  # not rank[:, -1]: that makes XLA fuse the scan twice
-    lin = jnp.where(keep & (rank < capacity), jnp.arange(n)[:, None] * capacity + rank, n * capacity)
+    lin = jnp.where(keep & (rank < capacity),   # int32: N capacity < 2^31
+                    jnp.arange(n, dtype=jnp.int32)[:, None] * capacity + rank, n * capacity)
     tight = jnp.full((n * capacity,), n, jnp.int32).at[lin.reshape(-1)].set(
         jnp.where(keep, idx, n).reshape(-1).astype(jnp.int32), mode="drop",
         unique_indices=True).reshape(n, capacity)
@@ -162,8 +169,12 @@ def correction_matrix(p: Pairs, kernel: Kernel, re, mask, det_min, width=0.0, n0
     smoothstep of (det - det_min)/(width det_min) + 1/2, so the gradient is continuous in r."""
     d = p.rij.shape[-1]
     w = jnp.where(mask, kernel.w(p.r, re), 0.0)
-    e = p.rij / p.r[..., None]
-    m = jnp.einsum("nk,nka,nkb->nab", w, e, e)
+    wr = w / p.r**2
+    # M_ab = sum_k w r_a r_b / r^2, one (N, K) product per entry: never (N, K, d, d)
+    comp = [p.rij[..., a] for a in range(d)]
+    m_ab = {(a, b): jnp.sum(wr * comp[a] * comp[b], axis=1) for a in range(d) for b in range(a, d)}
+    m = jnp.stack([jnp.stack([m_ab[min(a, b), max(a, b)] for b in range(d)], -1)
+                   for a in range(d)], -2)
     n = jnp.sum(w, axis=1)
     safe_n = jnp.where(n > 0, n, 1.0)
     adj, det_m = _adjugate_det(m)
