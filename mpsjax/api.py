@@ -23,7 +23,7 @@ from . import checkpoint as ckpt
 from . import coupling
 from . import driver
 from . import io as mio
-from . import lazy
+from . import neighbors
 from . import operators as op
 from . import references
 from . import runtime
@@ -40,8 +40,6 @@ from .scenes import SCENES, SceneData
 from .scheme import Scheme
 from .state import DUMMY, State, make_state
 from .step import make_step
-
-spatial = lazy.module("scipy.spatial")     # the k-d tree of the initial number density
 
 
 @dataclasses.dataclass
@@ -76,7 +74,7 @@ def dtype_of(cfg):
 
 def build(cfg: dict) -> Built:
     """Build the initial state, model, parameters and probes of a resolved config (host NumPy
-    set-up and one jitted number density: no eager op-by-op jax work).  Turns on the persistent
+    set-up, a jitted number density).  Turns on the persistent
     compilation cache of runtime.compilation_cache (``runtime.use_compilation_cache``)."""
     runtime.use_compilation_cache(cfg["runtime"]["compilation_cache"])
     scene = SCENES[cfg["scene"]]
@@ -122,11 +120,10 @@ def build(cfg: dict) -> Built:
     state = make_state(data.position, data.velocity, data.kind, dtype,
                        active=data.active)   # inflow: inactive slots
     # initial number density (n^k of the first step, and (n_i)_s of eq. 11)
-    active_np = np.ones(len(data.position), bool) if data.active is None else np.asarray(data.active)
-    n_init = initial_number_density(data.position, active_np, state.position.dtype, model)
+    n_init = initial_number_density(state, model)
     state = state.replace(n_init=n_init, number_density=n_init)
     if pr["preconditioner"] == "two_level":
-        h, size = coarse_grid(data.position, active_np & (np.asarray(data.kind) != DUMMY), l0,
+        h, size = coarse_grid(data.position, np.asarray(state.active) & (np.asarray(data.kind) != DUMMY), l0,
                               pr["coarse_cell"])
         model = dataclasses.replace(model, preconditioner="two_level", coarse_cell=h,
                                     coarse_size=size)
@@ -137,36 +134,18 @@ def build(cfg: dict) -> Built:
     return Built(cfg, model, params, state, limits, data.probes, data)
 
 
-def pairs_within(position, active, radius):
-    """Neighbour indices (N, K) of every active particle within ``radius`` (padding N), found
-    on the host with a k-d tree (scipy), rows sorted by index."""
-    pos = np.asarray(position, float)
-    n = len(pos)
-    ids = np.flatnonzero(np.asarray(active, bool))
-    ij = spatial.cKDTree(pos[ids]).query_pairs(radius, output_type="ndarray")
-    i = ids[np.concatenate([ij[:, 0], ij[:, 1]])]
-    j = ids[np.concatenate([ij[:, 1], ij[:, 0]])]
-    order = np.lexsort((j, i))
-    i, j = i[order], j[order]
-    counts = np.bincount(i, minlength=n)
-    rank = np.arange(len(i)) - np.repeat(np.cumsum(counts) - counts, counts)
-    idx = np.full((n, max(1, int(counts.max(initial=0)))), n, np.int32)
-    idx[i, rank] = j
-    return idx
-
-
 @functools.partial(jax.jit, static_argnames=("kernel", "re", "far"))
 def _number_density(position, idx, active, kernel, re, far):
     return op.number_density(op.pairs(position, idx, active, far), kernel, re)
 
 
-def initial_number_density(position, active, dtype, model: Model):
-    """n_i = sum_j w(r_ij) (below eq. 5) at the initial positions, with ``model``'s kernel and
-    r_e: host neighbour search (``pairs_within``), one jitted sum."""
-    act = np.asarray(active, bool)
-    idx = pairs_within(position, act, model.re_n)
-    x, idx, act = jax.device_put((np.asarray(position, dtype), idx, act))
-    return _number_density(x, idx, act, model.kernel, model.re_n, model.far)
+def initial_number_density(state: State, model: Model):
+    """n_i = sum_j w(r_ij) (below eq. 5) at the initial positions with ``model``'s kernel and
+    r_e: a list without skin (``neighbors.allocate``), the sum as one jitted program (bit for
+    bit the eager sum: the order of the list's entries is kept)."""
+    nb = neighbors.allocate(state.position, state.active, model.re_n, 0.0)
+    return _number_density(state.position, nb.idx, state.active, model.kernel, model.re_n,
+                           model.far)
 
 
 def simulate(cfg_or_built, progress=None, **hooks) -> Result:

@@ -7,7 +7,6 @@ Sums run over valid slots; inactive particles and padding slots never contribute
 from __future__ import annotations
 
 import dataclasses
-import functools
 import itertools
 import math
 
@@ -104,18 +103,15 @@ class LatticeConstants:
     n0_hl: float
 
 
-@functools.partial(jax.jit, static_argnums=0)
-def _radial(kernel: Kernel, r, re):
-    """w, dw/dr, d2w/dr2 of ``kernel`` at r (eqs. 3, 16) as one program, not op by op."""
-    return kernel.w(r, re), kernel.dw(r, re), kernel.d2w(r, re)
-
-
 def lattice_constants(kernel: Kernel, re, l0, d, normalisation="lattice") -> LatticeConstants:
     m = int(math.ceil(re / l0)) + 1
     pts = np.array(list(itertools.product(range(-m, m + 1), repeat=d)), float) * l0
     r = np.linalg.norm(pts, axis=1)
     r = r[(r > 0) & (r < re)]
-    w, dw, d2w = (np.asarray(v) for v in _radial(kernel, r, re))
+    rj = jnp.asarray(r)
+    w = np.asarray(kernel.w(rj, re))
+    dw = np.asarray(kernel.dw(rj, re))
+    d2w = np.asarray(kernel.d2w(rj, re))
     n0 = float(w.sum())
     lam = float((w * r**2).sum() / w.sum())
     if normalisation == "paper":

@@ -103,7 +103,7 @@ import mpsjax
 after_pkg = now()
 import mpsjax.gas, mpsjax.coupling, mpsjax.sweep, mpsjax.calibration  # noqa: E401
 after_gas = now()
-lazy = [m for m in ("jax_cfd", "scipy.integrate", "scipy.spatial", "matplotlib", "vtk", "orbax",
+lazy = [m for m in ("jax_cfd", "scipy.integrate", "matplotlib", "vtk", "orbax",
                     "optax", "jax_md") if m in sys.modules]
 mpsjax.gas.grids.Grid       # the first use of jax-cfd imports it and installs the shims
 import jax_cfd.base.grids as grids   # the shims act on jax-cfd's modules only
@@ -116,7 +116,7 @@ print(json.dumps(dict(same=[after_pkg == before, after_gas == before, now() == b
 def test_importing_the_package_changes_nothing_process_wide():
     """After ``import mpsjax`` (and the gas modules) jax_enable_x64, jax.tree_map and the
     compilation cache settings are what they were before (a fresh process, so that other tests'
-    settings do not interfere); jax-cfd, scipy's integrators and k-d tree, matplotlib, VTK,
+    settings do not interfere); jax-cfd, scipy's integrators, matplotlib, VTK,
     orbax, optax and jax-md are not imported yet (lazy); once mpsjax uses jax-cfd, jax-cfd
     finds its jax.tree_map."""
     out = subprocess.run([sys.executable, "-c", SIDE_EFFECTS], capture_output=True, text=True,
