@@ -10,6 +10,7 @@ process" is the command a user types, ``python -m mpsjax.cli run CONFIG --out DI
 
     python scripts/time_to_result.py [--config configs/elliptical_drop2d.yaml] [--repeat 2]
         [--set KEY=VALUE ...] [--no-pysph] [--pysph-cmd "pysph run elliptical_drop ..."]
+        [--baseline /work/main]   # the same command from another checkout, alternated
 """
 from __future__ import annotations
 
@@ -62,8 +63,8 @@ print(json.dumps(dict(times=t, steps=res.steps, n=int(b.state.position.shape[0])
 """
 
 
-def _env(cache):
-    env = dict(os.environ, MPSJAX_CACHE_DIR=str(cache), PYTHONPATH=str(ROOT))
+def _env(cache, root=ROOT):
+    env = dict(os.environ, MPSJAX_CACHE_DIR=str(cache), PYTHONPATH=str(root))
     env.pop("MPSJAX_TEST_CACHE_DIR", None)
     return env
 
@@ -81,14 +82,15 @@ def phases(config, sets, cache):
     return r
 
 
-def whole(config, sets, cache):
-    """Seconds of ``mpsjax run CONFIG --out DIR --quiet`` in a fresh process."""
+def whole(config, sets, cache, root=ROOT):
+    """Seconds of ``mpsjax run CONFIG --out DIR --quiet`` in a fresh process (``root``: the
+    checkout whose mpsjax runs)."""
     with tempfile.TemporaryDirectory() as out_dir:
         cmd = [sys.executable, "-m", "mpsjax.cli", "run", config, "--out", out_dir, "--quiet"]
         for s in sets:
             cmd += ["--set", s]
         t = time.perf_counter()
-        out = subprocess.run(cmd, cwd=ROOT, env=_env(cache), capture_output=True, text=True)
+        out = subprocess.run(cmd, cwd=ROOT, env=_env(cache, root), capture_output=True, text=True)
         wall = time.perf_counter() - t
     if out.returncode:
         raise SystemExit(f"mpsjax run failed:\n{out.stderr[-3000:]}")
@@ -124,9 +126,11 @@ def main():
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--no-pysph", action="store_true")
     ap.add_argument("--pysph-cmd", default=PYSPH_CMD)
+    ap.add_argument("--baseline", metavar="CHECKOUT", help="also time the whole process of "
+                    "another checkout's mpsjax (e.g. the main branch), alternated with ours")
     args = ap.parse_args()
     rows = {"cold": [], "warm": []}
-    runs = {"cold": [], "warm": [], "pysph": []}
+    runs = {"cold": [], "warm": [], "pysph": [], "baseline": []}
     facts = {}
     load = [os.getloadavg()[0]]
     for _ in range(args.repeat):
@@ -143,6 +147,9 @@ def main():
                     load.append(os.getloadavg()[0])
             finally:
                 shutil.rmtree(cache, ignore_errors=True)
+        if args.baseline:
+            with tempfile.TemporaryDirectory() as cache:
+                runs["baseline"].append(whole(args.config, args.set, cache, Path(args.baseline)))
         if not args.no_pysph:
             w = pysph(args.pysph_cmd)
             if w is not None:
@@ -160,6 +167,9 @@ def main():
         print(f"{phase:26s} {_fmt([r[phase] for r in rows['cold']]):>22s} "
               f"{_fmt([r[phase] for r in rows['warm']]):>22s}")
     print(f"{'whole process (mpsjax run)':26s} {_fmt(runs['cold']):>22s} {_fmt(runs['warm']):>22s}")
+    if runs["baseline"]:
+        print(f"{'whole process, ' + args.baseline:26s} {_fmt(runs['baseline']):>22s} (its own "
+              "cache if it has one, cold)")
     if runs["pysph"]:
         p = statistics.median(runs["pysph"])
         print(f"PySPH whole process ({args.pysph_cmd}): {_fmt(runs['pysph'])} s; mpsjax / PySPH: "
