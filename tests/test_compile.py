@@ -64,3 +64,21 @@ def test_shape_free_parameters_compile_nothing_new(counts):
     assert float(second.state.time) == pytest.approx(0.03)
     assert second.steps > first.steps * 1.5
     assert requests >= 1 and new == 0, (requests, new)
+
+
+def test_the_cache_directory_follows_setting_then_environment_then_xdg(monkeypatch, tmp_path):
+    from mpsjax import runtime
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    monkeypatch.delenv(runtime.ENV, raising=False)
+    assert runtime.cache_dir() == tmp_path / "xdg" / "mpsjax" / "xla"
+    for off in ("", "0", "false", "OFF"):
+        monkeypatch.setenv(runtime.ENV, off)
+        assert runtime.cache_dir() is None
+    monkeypatch.setenv(runtime.ENV, str(tmp_path / "env"))
+    assert runtime.cache_dir() == tmp_path / "env"
+    assert runtime.cache_dir(str(tmp_path / "set")) == tmp_path / "set"
+    assert runtime.cache_dir(False) is None
+    with pytest.raises(mpsjax.ConfigError, match="runtime.compilation_cache: must be a directory"):
+        mpsjax.load_config(ROOT / "configs/swirl2d.yaml", ["runtime.compilation_cache=3"])
+    cfg = mpsjax.load_config(ROOT / "configs/swirl2d.yaml", ["runtime.compilation_cache=false"])
+    assert cfg["runtime"]["compilation_cache"] is False
