@@ -14,8 +14,7 @@ jax.config.update("jax_enable_x64", True)
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 import mpsjax  # noqa: E402,F401
-from mpsjax import neighbors  # noqa: E402
-from mpsjax import runtime  # noqa: E402
+from mpsjax import neighbors, runtime  # noqa: E402
 
 # one persistent XLA compilation cache for the whole suite, shared by the xdist workers and the
 # CLI subprocesses (through the environment) and kept between sessions: tests that compile the
