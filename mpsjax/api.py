@@ -20,6 +20,7 @@ import yaml
 
 from . import checkpoint as ckpt
 from . import coupling
+from . import distributed
 from . import driver
 from . import io as mio
 from . import neighbors
@@ -139,11 +140,20 @@ def simulate(cfg_or_built, progress=None, **hooks) -> Result:
     b = cfg_or_built if isinstance(cfg_or_built, Built) else build(cfg_or_built)
     cfg = b.config
     system, rule = system_of(b)
-    return driver.simulate(system, rule, b.params, b.state, b.limits,
-                           chunk_length=int(cfg["time"]["chunk"]),
-                           skin=cfg["neighbors"]["skin"] * b.model.spacing,
-                           capacity_factor=cfg["neighbors"]["capacity_factor"],
-                           backend=cfg["neighbors"]["backend"], progress=progress, **hooks)
+    state, put = b.state, None
+    n_dev = int(cfg["runtime"]["devices"])
+    if n_dev > 1:   # the particle axis sharded over the devices (docs/distributed.md)
+        devices = distributed.check_devices(n_dev)
+        state = distributed.pad_state(state, n_dev)
+        put = distributed.particle_put(devices, state.n)
+    res = driver.simulate(system, rule, b.params, state, b.limits,
+                          chunk_length=int(cfg["time"]["chunk"]),
+                          skin=cfg["neighbors"]["skin"] * b.model.spacing,
+                          capacity_factor=cfg["neighbors"]["capacity_factor"],
+                          backend=cfg["neighbors"]["backend"], progress=progress, put=put, **hooks)
+    if state.n != b.state.n:
+        res = dataclasses.replace(res, state=distributed.trim_state(res.state, b.state.n))
+    return res
 
 
 def system_of(b: Built):

@@ -115,6 +115,10 @@ DEFAULTS = {
         "alpha_large": 0.5,          # liquid volume fraction above which: large interface (IB)
         "free_ratio": 0.3,           # surface particle with n < free_ratio n0: free particle (drag)
     },
+    "runtime": {                     # beyond one device (mpsjax/distributed.py, docs/distributed.md)
+        "devices": 1,                # one run's particles sharded over this many local devices
+        "processes": 1,              # mpsjax sweep: members spread over this many local processes
+    },
     "geometry": {},                  # scene-specific keys, checked by the scene builder
 }
 
@@ -287,6 +291,10 @@ def validate(cfg: dict) -> None:
         raise ConfigError("pressure.preconditioner: must be 'jacobi' or 'two_level', "
                           f"got {cfg['pressure']['preconditioner']!r}")
     _num(cfg, "pressure.coarse_cell", 1.0)
+    _num(cfg, "runtime.devices", 1, integer=True)
+    _num(cfg, "runtime.processes", 1, integer=True)
+    if cfg["runtime"]["devices"] > 1 and cfg["neighbors"]["backend"] != "hash":
+        raise ConfigError("runtime.devices: sharding a run over devices needs neighbors.backend=hash")
     _validate_rest(cfg)
 
 

@@ -429,14 +429,15 @@ def result(run: RunState, ending=None) -> Result:
 def simulate(system: System, rule: Callable, params, state: State, limits: Limits,
              chunk_length=50, skin=None, capacity_factor=1.5, backend="hash",
              max_reallocations=20, output_times=(), resume: Optional[RunState] = None,
-             progress=None, on_output=None, after_chunk=None) -> Result:
+             progress=None, on_output=None, after_chunk=None, put=None) -> Result:
     """Run ``system`` to ``limits.t_end`` or until the divergence detector stops it.
 
     ``output_times``: times in (0, t_end) the steps land on exactly; ``on_output(state, k)`` is
     called there and at t_end (k counts the stops).  ``progress(carry, rows)`` is called after
     every accepted chunk with that chunk's rows; ``after_chunk(run: RunState)`` too, and a true
     return value stops the run as ``interrupted`` (checkpoints, SIGTERM).  ``resume`` continues
-    a RunState (e.g. from a checkpoint) exactly where it stopped."""
+    a RunState (e.g. from a checkpoint) exactly where it stopped.  ``put(tree)`` places the
+    parameters and every (re-allocated) carry, e.g. sharded over devices (distributed.py)."""
     factor = max(capacity_factor, system.capacity_factor_min)
     model = system.model
     if resume is None:
@@ -447,8 +448,10 @@ def simulate(system: System, rule: Callable, params, state: State, limits: Limit
         run = RunState(init_carry(state, nbrs, aux), [], 0)
     else:
         run = dataclasses.replace(resume, rows=list(resume.rows))
+    if put is not None:
+        params, run = put(params), dataclasses.replace(run, carry=put(run.carry))
     chunk = make_chunk(system, rule, limits, chunk_length)
     run, ending = run_loop(chunk, params, run, stop_times(limits.t_end, output_times),
                            regrow(model.r_search, factor),
-                           Hooks(progress, on_output, after_chunk), max_reallocations)
+                           Hooks(progress, on_output, after_chunk), max_reallocations, put)
     return result(run, ending)

@@ -1,0 +1,147 @@
+"""Beyond one device (docs/distributed.md).
+
+Several processes (``mpsjax sweep --processes N``, or a cluster launch): each process joins JAX's
+own distributed runtime (``jax.distributed.initialize``), takes its share of independent work
+(``share``) and the results meet through the runtime's key-value store (``gather``); no
+collective crosses processes, so CPU, GPU and mixed launches behave alike.  The coordinator is
+``JAX_COORDINATOR_ADDRESS`` (JAX's own variable) with ``JAX_NUM_PROCESSES`` / ``JAX_PROCESS_ID``
+(mpsjax's, the names JAX's flags use), or JAX's cluster detection (SLURM, Open MPI, ...).
+
+Several devices for one simulation (``runtime.devices: N``): the particle axis of the state and
+the neighbour list is sharded over a 1-D device mesh (``particle_put``) and the jitted chunk is
+partitioned by XLA (GSPMD), which inserts the exchanges of the gathers and the reductions.
+"""
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax._src import distributed as _jax_distributed  # the runtime's key-value store client
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from .errors import ConfigError
+from .state import DUMMY, State
+
+ENV_COORDINATOR = "JAX_COORDINATOR_ADDRESS"
+ENV_PROCESSES = "JAX_NUM_PROCESSES"
+ENV_PROCESS_ID = "JAX_PROCESS_ID"
+TIMEOUT_MS = 24 * 3600 * 1000     # a share of a sweep may run for hours
+
+
+# ----------------------------------------------------------------------------- processes
+
+def _env_int(name):
+    v = os.environ.get(name)
+    if v is None:
+        return None
+    try:
+        return int(v)
+    except ValueError:
+        raise ConfigError(f"{name}: expected an integer, got {v!r}") from None
+
+
+def initialize():
+    """Join jax.distributed (before any other JAX work); returns (process_id, num_processes).
+    The explicit variables win; without them JAX detects the cluster (SLURM, Open MPI, ...)."""
+    if _jax_distributed.global_state.client is None:
+        jax.distributed.initialize(os.environ.get(ENV_COORDINATOR), _env_int(ENV_PROCESSES),
+                                   _env_int(ENV_PROCESS_ID))
+    return jax.process_index(), jax.process_count()
+
+
+def share(n_items, process_id, processes):
+    """The item indices of one process: every ``processes``-th, from ``process_id`` (balanced to
+    one item)."""
+    return list(range(process_id, n_items, processes))
+
+
+def gather(name, value, process_id, processes):
+    """[value of process 0, 1, ...] (JSON-serialisable values) on every process, through the
+    distributed runtime's key-value store; a final barrier keeps every process alive until all
+    have read (the coordinator lives in process 0)."""
+    if processes == 1:
+        return [value]
+    client = _jax_distributed.global_state.client
+    if client is None:
+        raise RuntimeError("distributed.gather: jax.distributed is not initialised")
+    client.key_value_set(f"mpsjax/{name}/{process_id}", json.dumps(value))
+    out = [json.loads(client.blocking_key_value_get(f"mpsjax/{name}/{k}", TIMEOUT_MS))
+           for k in range(processes)]
+    client.wait_at_barrier(f"mpsjax/{name}/read", TIMEOUT_MS)
+    return out
+
+
+def free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def launch_local(argv, processes):
+    """Run ``python -m mpsjax.cli *argv`` as ``processes`` local processes of one distributed
+    job (coordinator on a free localhost port); returns the first non-zero exit status, or 0."""
+    port = free_port()
+    procs = []
+    for k in range(processes):
+        env = dict(os.environ, **{ENV_COORDINATOR: f"127.0.0.1:{port}",
+                                  ENV_PROCESSES: str(processes), ENV_PROCESS_ID: str(k)})
+        procs.append(subprocess.Popen([sys.executable, "-m", "mpsjax.cli", *argv], env=env))
+    codes = [p.wait() for p in procs]
+    return next((c for c in codes if c != 0), 0)
+
+
+# ----------------------------------------------------------------------------- devices
+
+def check_devices(n_devices):
+    """The first ``n_devices`` local devices; ConfigError when there are fewer."""
+    devs = jax.local_devices()
+    if n_devices > len(devs):
+        raise ConfigError(f"runtime.devices: {n_devices} requested, {len(devs)} available "
+                          f"({devs[0].platform}; on CPU set XLA_FLAGS="
+                          f"--xla_force_host_platform_device_count={n_devices} before starting)")
+    return devs[:n_devices]
+
+
+def pad_state(state: State, multiple):
+    """``state`` with inactive DUMMY slots appended (at the last particle's position, at rest)
+    so that N is a multiple of ``multiple``; inactive slots are ignored everywhere."""
+    n = state.n
+    extra = (-n) % multiple
+    if extra == 0:
+        return state
+
+    def pad(a, fill):
+        tail = jnp.broadcast_to(jnp.asarray(fill, a.dtype), (extra,) + a.shape[1:])
+        return jnp.concatenate([a, tail])
+
+    return state.replace(position=pad(state.position, state.position[-1]),
+                         velocity=pad(state.velocity, 0), pressure=pad(state.pressure, 0),
+                         number_density=pad(state.number_density, 0),
+                         n_init=pad(state.n_init, 0), kind=pad(state.kind, DUMMY),
+                         active=pad(state.active, False), flag=pad(state.flag, state.flag[-1]))
+
+
+def trim_state(state: State, n):
+    """The first ``n`` particles of a (padded) state, on the default device."""
+    return jax.tree_util.tree_map(
+        lambda a: jnp.asarray(np.asarray(a[:n])) if np.ndim(a) and a.shape[0] == state.n else a, state)
+
+
+def particle_put(devices, n):
+    """``put(tree)``: every array whose leading axis has length ``n`` (the particles) sharded
+    over ``devices`` along it, every other leaf replicated."""
+    mesh = Mesh(np.array(devices), ("particles",))
+    split, whole = NamedSharding(mesh, PartitionSpec("particles")), NamedSharding(mesh, PartitionSpec())
+
+    def place(a):
+        if not isinstance(a, (jax.Array, np.ndarray)):
+            return a
+        return jax.device_put(a, split if a.ndim and a.shape[0] == n else whole)
+
+    return lambda tree: jax.tree_util.tree_map(place, tree)
