@@ -137,13 +137,14 @@ def simulate(cfg_or_built, progress=None, **hooks) -> Result:
 
     ``progress(carry, rows)`` is called between chunks; ``hooks`` go to ``driver.simulate``
     (output_times, on_output, after_chunk, resume)."""
+    given = cfg_or_built.config if isinstance(cfg_or_built, Built) else cfg_or_built
+    n_dev = int(given["runtime"]["devices"])
+    devices = distributed.check_devices(n_dev)     # before the build: a quick error
     b = cfg_or_built if isinstance(cfg_or_built, Built) else build(cfg_or_built)
     cfg = b.config
     system, rule = system_of(b)
     state, put = b.state, None
-    n_dev = int(cfg["runtime"]["devices"])
     if n_dev > 1:   # the particle axis sharded over the devices (docs/distributed.md)
-        devices = distributed.check_devices(n_dev)
         state = distributed.pad_state(state, n_dev)
         put = distributed.particle_put(devices, state.n)
     res = driver.simulate(system, rule, b.params, state, b.limits,

@@ -18,6 +18,7 @@ import os
 import socket
 import subprocess
 import sys
+import time
 
 import jax
 import jax.numpy as jnp
@@ -92,7 +93,16 @@ def launch_local(argv, processes):
         env = dict(os.environ, **{ENV_COORDINATOR: f"127.0.0.1:{port}",
                                   ENV_PROCESSES: str(processes), ENV_PROCESS_ID: str(k)})
         procs.append(subprocess.Popen([sys.executable, "-m", "mpsjax.cli", *argv], env=env))
-    codes = [p.wait() for p in procs]
+    try:
+        while any(p.poll() is None for p in procs):
+            if any(p.poll() not in (None, 0) for p in procs):
+                break                   # one failed: the others would wait for it
+            time.sleep(0.2)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.terminate()
+        codes = [p.wait() for p in procs]
     return next((c for c in codes if c != 0), 0)
 
 

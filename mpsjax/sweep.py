@@ -21,6 +21,7 @@ import dataclasses
 import io
 import itertools
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Dict, List
@@ -29,8 +30,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import yaml
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from . import driver, neighbors
+from . import distributed, driver, neighbors
 from .api import build
 from .config import ConfigError, apply_set, load_config, validate
 from .io import atomic_write_text, save_figure
@@ -80,13 +82,14 @@ def member_configs(cfg, combos):
     return out
 
 
-def build_members(cfgs):
-    """Built objects of the members; ConfigError if a swept setting changes the compiled model."""
+def build_members(cfgs, first=None):
+    """Built objects of the members; ConfigError if a swept setting changes the compiled model
+    (compared with the build of ``first``, by default the first member)."""
     bs = [build(c) for c in cfgs]
-    b0 = bs[0]
+    b0 = bs[0] if first is None else build(first)
     if b0.config["neighbors"]["backend"] != "hash":
         raise ConfigError("neighbors.backend: a sweep needs the 'hash' backend")
-    for b in bs[1:]:
+    for b in bs:
         if b.model != b0.model or b.state.position.shape != b0.state.position.shape or \
                 set(b.probes) != set(b0.probes) or \
                 not np.array_equal(np.asarray(b.state.kind), np.asarray(b0.state.kind)):
@@ -143,11 +146,10 @@ class MemberResult:
 
 
 def _sharding(n_members):
-    """A NamedSharding of the batch axis over all devices (None with one device)."""
-    devs = jax.devices()
+    """A NamedSharding of the batch axis over this process's devices (None with one device)."""
+    devs = jax.local_devices()
     if len(devs) < 2:
         return None, 1
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
     mesh = Mesh(np.array(devs), ("batch",))
     return NamedSharding(mesh, PartitionSpec("batch")), len(devs)
 
@@ -232,37 +234,66 @@ def _member(run, i, ending):
         rows=merge([r[i] for r in run.rows]), final_state=_unstack(c.state, i))
 
 
-def sweep(cfg, specs, out_dir=None, log=None):
+def sweep(cfg, specs, out_dir=None, log=None, process=(0, 1)):
     """Run the grid ``specs`` [(key, values)] of ``cfg``; write DIR/sweep.csv, sweep.json and
-    sweep.png when ``out_dir`` is given.  Returns (rows, info)."""
+    sweep.png when ``out_dir`` is given (by process 0).  Returns (rows, info).
+
+    ``process`` = (process_id, processes) of a jax.distributed job (distributed.initialize):
+    the batches of sweep.batch members (default: the grid split evenly) go round-robin to the
+    processes, each runs its own on its local devices, and the rows meet in every process
+    (distributed.gather) in grid order."""
+    pid, nproc = process
     combos = grid(specs)
     cfgs = member_configs(cfg, combos)
-    members = build_members(cfgs)
-    batch = cfg["sweep"]["batch"] or len(members)
-    probe_names = list(members[0].probes)
-    table, infos = [], []
-    cache = {}
-    for s in range(0, len(members), batch):
-        res, info = run_batch(members[s:s + batch], log=log, size=batch, cache=cache)
+    batch = cfg["sweep"]["batch"] or -(-len(cfgs) // nproc)
+    starts = list(range(0, len(cfgs), batch))
+    try:
+        mine = _run_batches(cfgs, combos, [starts[k] for k in distributed.share(len(starts), pid, nproc)],
+                            batch, log)
+    except ConfigError as e:   # every process stops with the message, none waits for the others
+        mine = {"error": str(e)}
+    parts = distributed.gather("sweep", mine, pid, nproc)
+    for part in parts:
+        if "error" in part:
+            raise ConfigError(part["error"])
+    table = [row for _, row in sorted(r for part in parts for r in part["rows"])]
+    infos = [part["info"] for part in parts]
+    info = dict(members=len(cfgs), batches=len(starts), batch_size=batch, processes=nproc,
+                devices=sum(i["devices"] for i in infos),
+                wall_time_s=max(i["wall_time_s"] for i in infos),
+                compile_time_s=max(i["compile_time_s"] for i in infos),
+                reallocations=sum(i["reallocations"] for i in infos),
+                parameters={k: v for k, v in specs}, jax_version=jax.__version__,
+                device=str(jax.devices()[0]))
+    if nproc > 1:
+        info["per_process"] = infos
+    if out_dir is not None and pid == 0:
+        write_outputs(out_dir, cfg, table, info, [k for k, _ in specs])
+    return table, info
+
+
+def _run_batches(cfgs, combos, starts, batch, log):
+    """{"rows": [(member index, row)], "info": {...}} of the batches beginning at ``starts``."""
+    idx = [i for s in starts for i in range(s, min(s + batch, len(cfgs)))]
+    members = build_members([cfgs[i] for i in idx], first=None if idx[:1] == [0] else cfgs[0])
+    probe_names = list(members[0].probes) if members else []
+    rows, infos, cache, at = [], [], {}, 0
+    for s in starts:
+        n = min(s + batch, len(cfgs)) - s
+        res, info = run_batch(members[at:at + n], log=log, size=batch, cache=cache)
+        at += n
         infos.append(info)
-        for combo, r in zip(combos[s:s + batch], res):
-            row = dict(combo)
+        for i, r in zip(range(s, s + n), res):
+            row = dict(combos[i])
             row.update(status=r.status, reason=r.reason, t_reached=r.t_reached, steps=r.steps,
                        max_abs_pressure=r.max_abs_pressure, cg_iterations_max=r.cg_iterations_max)
             for p in probe_names:
                 v = r.rows.get(p)
                 row[f"final_{p}"] = float(v[-1]) if v is not None and len(v) else float("nan")
-            table.append(row)
-    info = dict(members=len(members), batches=len(infos), batch_size=batch,
-                devices=infos[0]["devices"],
-                wall_time_s=sum(i["wall_time_s"] for i in infos),
-                compile_time_s=sum(i["compile_time_s"] for i in infos),
-                reallocations=sum(i["reallocations"] for i in infos),
-                parameters={k: v for k, v in specs}, jax_version=jax.__version__,
-                device=str(jax.devices()[0]))
-    if out_dir is not None:
-        write_outputs(out_dir, cfg, table, info, [k for k, _ in specs])
-    return table, info
+            rows.append((i, row))
+    info = {k: sum(i[k] for i in infos) for k in ("wall_time_s", "compile_time_s", "reallocations")}
+    info["devices"] = infos[0]["devices"] if infos else 0
+    return {"rows": rows, "info": info}
 
 
 def write_outputs(out_dir, cfg, table, info, keys):
@@ -319,6 +350,13 @@ def add_arguments(parser):
                         help="a swept setting: LO:HI:N (N values) or V1,V2,...; repeat for a grid")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--quiet", action="store_true")
+    parser.add_argument("--processes", type=int, default=None, metavar="N",
+                        help="spread the members over N local processes of one jax.distributed "
+                             "job (default runtime.processes; docs/distributed.md)")
+    parser.add_argument("--distributed", action="store_true",
+                        help="this is one process of a cluster job: join jax.distributed "
+                             "(JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES, JAX_PROCESS_ID, or "
+                             "SLURM / Open MPI detection)")
 
 
 def config_specs(cfg, params):
@@ -343,11 +381,30 @@ def config_specs(cfg, params):
 
 
 def cli_main(args) -> int:
+    process = (0, 1)
+    if args.distributed or distributed.ENV_PROCESSES in os.environ:  # a process of a job
+        process = distributed.initialize()
     cfg = load_config(args.config, args.set)
+    if args.processes is not None and args.processes < 1:
+        raise ConfigError(f"--processes: expected a positive integer, got {args.processes}")
+    processes = args.processes or cfg["runtime"]["processes"]
+    if process[1] == 1 and processes > 1:     # the local launcher: the job's processes
+        return distributed.launch_local(_argv(args), processes)
     specs = config_specs(cfg, args.param)
-    log = None if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
-    table, info = sweep(cfg, specs, args.out, log=log)
+    tag = f"[process {process[0]}] " if process[1] > 1 else ""
+    log = None if args.quiet else (lambda s: print(tag + s, file=sys.stderr, flush=True))
+    table, info = sweep(cfg, specs, args.out, log=log, process=process)
     n_ok = sum(r["status"] == "completed" for r in table)
-    print(f"sweep: {n_ok} of {len(table)} completed; {info['wall_time_s']:.2f} s wall "
-          f"(+{info['compile_time_s']:.2f} s compile) on {info['devices']} device(s)")
+    if process[0] == 0:
+        print(f"sweep: {n_ok} of {len(table)} completed; {info['wall_time_s']:.2f} s wall "
+              f"(+{info['compile_time_s']:.2f} s compile) on {info['devices']} device(s) in "
+              f"{info['processes']} process(es)")
     return 0 if n_ok == len(table) else 1
+
+
+def _argv(args):
+    """The command line of one process of a local job."""
+    out = ["sweep", args.config, "--out", args.out]
+    for flag, values in (("--param", args.param), ("--set", args.set)):
+        out += [x for v in values for x in (flag, v)]
+    return out + (["--quiet"] if args.quiet else [])
