@@ -40,6 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 import yaml
 
+from . import distributed
 from . import neighbors
 from . import references
 from . import rollout as ro
@@ -337,6 +338,7 @@ class Bound:
 
 
 def _check_section(cfg):
+    distributed.one_run_per_device(cfg, "mpsjax calibrate", "the rollout runs on one device")
     cal = cfg["calibration"]
     if cal["optimizer"] not in OPTIMIZERS:
         raise ConfigError(f"calibration.optimizer: must be one of {', '.join(OPTIMIZERS)}, "

@@ -118,6 +118,14 @@ def check_devices(n_devices):
     return devs[:n_devices]
 
 
+def one_run_per_device(cfg, command, how):
+    """ConfigError for ``runtime.devices > 1`` in a command that does not shard one run's
+    particles (it would be ignored); ``how`` says what the command does instead."""
+    if cfg["runtime"]["devices"] != 1:
+        raise ConfigError(f"runtime.devices: {command} does not shard a run's particles ({how}); "
+                          "leave it at 1")
+
+
 def pad_state(state: State, multiple):
     """``state`` with inactive DUMMY slots appended (at the last particle's position, at rest)
     so that N is a multiple of ``multiple``; inactive slots are ignored everywhere."""

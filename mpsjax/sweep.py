@@ -243,6 +243,8 @@ def sweep(cfg, specs, out_dir=None, log=None, process=(0, 1)):
     processes, each runs its own on its local devices, and the rows meet in every process
     (distributed.gather) in grid order."""
     pid, nproc = process
+    distributed.one_run_per_device(cfg, "mpsjax sweep", "its batch axis is sharded over all "
+                                   "local devices")
     combos = grid(specs)
     cfgs = member_configs(cfg, combos)
     batch = cfg["sweep"]["batch"] or -(-len(cfgs) // nproc)

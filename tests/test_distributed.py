@@ -13,34 +13,30 @@ import numpy as np
 import pytest
 
 import mpsjax
+from mpsjax import sweep as sw
 from mpsjax.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 SWIRL = str(ROOT / "configs" / "swirl2d.yaml")
 TINY = ["particles.spacing=0.1", "time.t_end=0.05", "scheme=MPS-IL-GM-BK"]
-
-
-def _sweep_cmd(out, *extra):
-    cmd = [sys.executable, "-m", "mpsjax.cli", "sweep", SWIRL, "--out", str(out), "--quiet",
-           "--param", "geometry.omega=5,7.5,10", "--set", "sweep.batch=1"]
-    for s in TINY:
-        cmd += ["--set", s]
-    return cmd + list(extra)
+OMEGAS = "geometry.omega=5,7.5,10"
 
 
 def test_sweep_over_two_processes_writes_the_same_csv_as_one(tmp_path):
     """Three members in batches of one: the two processes of the job (a local coordinator,
     process ids 0 / 1) take members {0, 2} and {1}; the rows meet through jax.distributed's
     key-value store.  Each member runs the same compiled batch program as in the one-process
-    sweep, so sweep.csv is bit-identical."""
-    one = subprocess.Popen(_sweep_cmd(tmp_path / "one"), cwd=ROOT, stderr=subprocess.PIPE,
-                           stdout=subprocess.PIPE, text=True)
-    two = subprocess.run(_sweep_cmd(tmp_path / "two", "--processes", "2"), cwd=ROOT,
-                         capture_output=True, text=True, timeout=600)
-    out1, err1 = one.communicate(timeout=600)
-    assert one.returncode == 0, err1[-3000:]
-    assert two.returncode == 0, two.stderr[-3000:]
-    assert "in 2 process(es)" in two.stdout      # printed once, by process 0
+    sweep (here in the test's own process, meanwhile), so sweep.csv is bit-identical."""
+    sets = [x for s in TINY + ["sweep.batch=1"] for x in ("--set", s)]
+    two = subprocess.Popen([sys.executable, "-m", "mpsjax.cli", "sweep", SWIRL, "--out",
+                            str(tmp_path / "two"), "--quiet", "--param", OMEGAS, *sets,
+                            "--processes", "2"], cwd=ROOT, stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True)
+    cfg = mpsjax.load_config(SWIRL, TINY + ["sweep.batch=1"])
+    sw.sweep(cfg, [sw.parse_param(OMEGAS)], tmp_path / "one")
+    out, err = two.communicate(timeout=600)
+    assert two.returncode == 0, err[-3000:]
+    assert "in 2 process(es)" in out      # printed once, by process 0
     csv1 = (tmp_path / "one" / "sweep.csv").read_text()
     csv2 = (tmp_path / "two" / "sweep.csv").read_text()
     assert csv2 == csv1
@@ -102,3 +98,6 @@ def test_bad_device_and_process_counts_are_one_line_errors(tmp_path, capsys):
     argv = ["sweep", SWIRL, "--out", str(tmp_path), "--param", "geometry.omega=5,10"]
     assert main(argv + ["--processes", "0"]) == 2
     assert "--processes: expected a positive integer, got 0" in capsys.readouterr().err
+    sweep_cfg = mpsjax.load_config(SWIRL, TINY + ["runtime.devices=2"])
+    with pytest.raises(mpsjax.ConfigError, match="runtime.devices: mpsjax sweep does not shard"):
+        sw.sweep(sweep_cfg, [sw.parse_param(OMEGAS)])
