@@ -27,7 +27,7 @@ from jax._src import distributed as _jax_distributed  # the runtime's key-value 
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .errors import ConfigError
-from .state import DUMMY, State
+from .state import B_WALL, DUMMY, State
 
 ENV_COORDINATOR = "JAX_COORDINATOR_ADDRESS"
 ENV_PROCESSES = "JAX_NUM_PROCESSES"
@@ -142,7 +142,7 @@ def pad_state(state: State, multiple):
                          velocity=pad(state.velocity, 0), pressure=pad(state.pressure, 0),
                          number_density=pad(state.number_density, 0),
                          n_init=pad(state.n_init, 0), kind=pad(state.kind, DUMMY),
-                         active=pad(state.active, False), flag=pad(state.flag, state.flag[-1]))
+                         active=pad(state.active, False), flag=pad(state.flag, B_WALL))
 
 
 def trim_state(state: State, n):

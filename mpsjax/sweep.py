@@ -11,7 +11,8 @@ divergence detector -- under ``jax.vmap``; the batch axis is sharded over the av
 batches of ``sweep.batch`` members where memory needs it.  A chunk in which any member's
 neighbour list overflowed (or r* left the skin) is discarded for the whole batch and redone with
 larger lists, as integrate.simulate does; each member's status (completed / diverged / failed)
-and reason go to its own row of DIR/sweep.csv.
+and reason go to its own row of DIR/sweep.csv.  ``--processes N`` (or a cluster job) spreads the
+batches over the processes of one ``jax.distributed`` job (docs/distributed.md).
 """
 from __future__ import annotations
 
@@ -250,8 +251,8 @@ def sweep(cfg, specs, out_dir=None, log=None, process=(0, 1)):
     batch = cfg["sweep"]["batch"] or -(-len(cfgs) // nproc)
     starts = list(range(0, len(cfgs), batch))
     try:
-        mine = _run_batches(cfgs, combos, [starts[k] for k in distributed.share(len(starts), pid, nproc)],
-                            batch, log)
+        own = [starts[k] for k in distributed.share(len(starts), pid, nproc)]
+        mine = _run_batches(cfgs, combos, own, batch, log)
     except ConfigError as e:   # every process stops with the message, none waits for the others
         mine = {"error": str(e)}
     parts = distributed.gather("sweep", mine, pid, nproc)
