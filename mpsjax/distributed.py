@@ -13,6 +13,7 @@ partitioned by XLA (GSPMD), which inserts the exchanges of the gathers and the r
 """
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import socket
@@ -33,6 +34,7 @@ ENV_COORDINATOR = "JAX_COORDINATOR_ADDRESS"
 ENV_PROCESSES = "JAX_NUM_PROCESSES"
 ENV_PROCESS_ID = "JAX_PROCESS_ID"
 TIMEOUT_MS = 24 * 3600 * 1000     # a share of a sweep may run for hours
+_GATHERS = itertools.count()       # a job may gather more than once (keys are write-once)
 
 
 # ----------------------------------------------------------------------------- processes
@@ -71,10 +73,11 @@ def gather(name, value, process_id, processes):
     client = _jax_distributed.global_state.client
     if client is None:
         raise RuntimeError("distributed.gather: jax.distributed is not initialised")
-    client.key_value_set(f"mpsjax/{name}/{process_id}", json.dumps(value))
-    out = [json.loads(client.blocking_key_value_get(f"mpsjax/{name}/{k}", TIMEOUT_MS))
+    key = f"mpsjax/{name}/{next(_GATHERS)}"   # every process gathers in the same order
+    client.key_value_set(f"{key}/{process_id}", json.dumps(value))
+    out = [json.loads(client.blocking_key_value_get(f"{key}/{k}", TIMEOUT_MS))
            for k in range(processes)]
-    client.wait_at_barrier(f"mpsjax/{name}/read", TIMEOUT_MS)
+    client.wait_at_barrier(f"{key}/read", TIMEOUT_MS)
     return out
 
 
