@@ -118,6 +118,8 @@ DEFAULTS = {
     "runtime": {                     # where a run starts (mpsjax/runtime.py, docs/performance.md)
         "compilation_cache": None,   # XLA cache directory | false; None: $MPSJAX_CACHE_DIR or
                                      # ~/.cache/mpsjax/xla ($XDG_CACHE_HOME)
+        "devices": 1,                # one run's particles sharded over this many local devices
+        "processes": 1,              # mpsjax sweep: members spread over this many local processes
     },
     "geometry": {},                  # scene-specific keys, checked by the scene builder
 }
@@ -295,6 +297,10 @@ def validate(cfg: dict) -> None:
         raise ConfigError("pressure.preconditioner: must be 'jacobi' or 'two_level', "
                           f"got {cfg['pressure']['preconditioner']!r}")
     _num(cfg, "pressure.coarse_cell", 1.0)
+    _num(cfg, "runtime.devices", 1, integer=True)
+    _num(cfg, "runtime.processes", 1, integer=True)
+    if cfg["runtime"]["devices"] > 1 and cfg["neighbors"]["backend"] != "hash":
+        raise ConfigError("runtime.devices: sharding a run over devices needs neighbors.backend=hash")
     _validate_rest(cfg)
 
 
