@@ -59,7 +59,6 @@ PARAMS = {
 # geometry settings that every initial velocity of their scenes is proportional to
 # (scenes.build_patch: u = omega (y, -x) or the extrusion speed; build_drop: u = A (x, -y))
 VELOCITY_AMPLITUDES = ("omega", "strain_rate", "velocity")
-OPTIMIZERS = ("adam",)
 
 
 def parameter_keys():
@@ -237,7 +236,6 @@ class Problem:
 def make_problem(cfg) -> Problem:
     """Build the calibration problem of a resolved config (runs the schedule's forward run and,
     for reference 'run', the twin run)."""
-    _check_section(cfg)
     b = build(cfg)
     probe = cfg["calibration"]["probe"]
     if probe not in b.probes:
@@ -334,23 +332,6 @@ class Bound:
         if self.lower is not None:
             return math.log(v - self.lower)
         return v / self.scale
-
-
-def _check_section(cfg):
-    cal = cfg["calibration"]
-    if cal["optimizer"] not in OPTIMIZERS:
-        raise ConfigError(f"calibration.optimizer: must be one of {', '.join(OPTIMIZERS)}, "
-                          f"got {cal['optimizer']!r}")
-    for key, lo, integer in (("learning_rate", 0, False), ("iterations", 0, True)):
-        v = cal[key]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= lo or \
-                (integer and int(v) != v) or (key == "learning_rate" and v == 0):
-            raise ConfigError(f"calibration.{key}: expected a {'non-negative integer' if integer else 'positive number'}, got {v!r}")
-    c = cal["chunk"]
-    if c is not None and (isinstance(c, bool) or not isinstance(c, int) or c < 1):
-        raise ConfigError(f"calibration.chunk: expected a positive integer or null, got {c!r}")
-    if not isinstance(cal["probe"], str):
-        raise ConfigError(f"calibration.probe: expected a probe name, got {cal['probe']!r}")
 
 
 def parse_parameters(cfg, built=None):
@@ -576,7 +557,6 @@ def add_arguments(parser):
 
 def cli_main(args) -> int:
     cfg = load_config(args.config, args.set)
-    _check_section(cfg)
     parse_parameters(cfg)
     log = None if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
     try:

@@ -6,12 +6,17 @@ from __future__ import annotations
 
 import copy
 import difflib
+import importlib.util
+import math
+import warnings
 from pathlib import Path
 
 import yaml
 
+from . import resources
 from .effects import BOUNDARY, CORRECTIONS, EFFECTS, STRUCTURAL
 from .errors import ConfigError  # noqa: F401  (re-exported: mpsjax.config.ConfigError)
+from .errors import SizeWarning
 from .scenes import SCENES
 from .scheme import Scheme, SchemeError
 from .surface import DEFAULT_THRESHOLD, DETECTIONS
@@ -115,6 +120,10 @@ DEFAULTS = {
         "alpha_large": 0.5,          # liquid volume fraction above which: large interface (IB)
         "free_ratio": 0.3,           # surface particle with n < free_ratio n0: free particle (drag)
     },
+    "limits": {                      # resource limits (mpsjax/resources.py, docs/config.md)
+        "max_memory_gb": None,       # refuse a run whose memory estimate exceeds this; None: the
+                                     # machine's available memory (/proc/meminfo MemAvailable)
+    },
     "geometry": {},                  # scene-specific keys, checked by the scene builder
 }
 
@@ -128,13 +137,44 @@ _FREE_SECTIONS = ("geometry",)
 
 
 def _suggest(key, options):
-    m = difflib.get_close_matches(key, list(options), n=1, cutoff=0.6)
+    m = difflib.get_close_matches(str(key), [str(o) for o in options], n=1, cutoff=0.6)
     return f" (did you mean '{m[0]}'?)" if m else ""
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """yaml.SafeLoader that refuses a mapping with a repeated key (PyYAML keeps the last one
+    silently)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":   # '<<: *anchor' may be overridden
+                continue
+            key = self.construct_object(key_node, deep=True)
+            try:
+                if key in seen:
+                    raise ConfigError(f"config: duplicate key {key!r} (line "
+                                      f"{key_node.start_mark.line + 1})")
+                seen.add(key)
+            except TypeError:          # an unhashable key ([a, b]: ...): PyYAML refuses it
+                pass
+        return super().construct_mapping(node, deep)
+
+
+_UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG,
+                                 _UniqueKeyLoader.construct_mapping)
+
+
+def _yaml(text: str):
+    """YAML text -> data (safe types only; repeated keys are a ConfigError)."""
+    return yaml.load(text, Loader=_UniqueKeyLoader)
 
 
 def _merge(base, over, prefix=""):
     for k, v in over.items():
         path = f"{prefix}{k}"
+        if not isinstance(k, str):
+            raise ConfigError(f"{path}: a key must be a name, got {k!r}")
         if k not in base:
             raise ConfigError(f"{path}: unknown key{_suggest(k, base)}")
         if isinstance(base[k], dict) and k not in _FREE_SECTIONS:
@@ -153,7 +193,7 @@ def _merge(base, over, prefix=""):
 def parse_value(text: str):
     """A --set value: YAML scalars and lists (1e-3, true, [0, -9.8], MPS-IL-GM-BK)."""
     try:
-        v = yaml.safe_load(text)
+        v = _yaml(text)
     except yaml.YAMLError:
         return text
     return _as_number(v)
@@ -186,13 +226,42 @@ def apply_set(cfg: dict, assignment: str) -> dict:
         if not free and part not in schema:
             raise ConfigError(f"{path}: unknown key{_suggest(part, schema)}")
         if last:
-            if not free and isinstance(schema[part], dict) and part not in _FREE_SECTIONS:
+            if not free and isinstance(schema[part], dict):
                 raise ConfigError(f"{path}: is a section; set one of its keys")
             node[part] = parse_value(text)
         else:
             node = node.setdefault(part, {})
             schema = schema.get(part, {}) if not free else {}
     return cfg
+
+
+def read_config(path) -> dict:
+    """The mapping in a YAML file; a missing, unreadable, binary or non-YAML file, a directory
+    or a repeated key is a one-line ConfigError naming the path."""
+    p = Path(path)
+    if not p.exists():
+        raise ConfigError(f"config: file not found: {path}")
+    if p.is_dir():
+        raise ConfigError(f"config: {path} is a directory, not a YAML file")
+    try:
+        raw = p.read_bytes()
+    except OSError as e:
+        raise ConfigError(f"config: cannot read {path}: {e.strerror or e}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        text = None
+    if text is None or "\x00" in text:
+        raise ConfigError(f"config: {path} is not a text file (binary or not UTF-8)")
+    try:
+        data = _yaml(text)
+    except yaml.YAMLError as e:
+        raise ConfigError(f"config: {path} is not valid YAML: {str(e).splitlines()[0]}") from None
+    except ConfigError as e:
+        raise ConfigError(f"config: {path}: {str(e).removeprefix('config: ')}") from None
+    except RecursionError:
+        raise ConfigError(f"config: {path} is nested too deeply") from None
+    return {} if data is None else data
 
 
 def load_config(path=None, overrides=(), data=None) -> dict:
@@ -202,13 +271,7 @@ def load_config(path=None, overrides=(), data=None) -> dict:
     if data is None:
         if path is None:
             raise ConfigError("config: give a YAML file or a dict")
-        p = Path(path)
-        if not p.exists():
-            raise ConfigError(f"config: file not found: {path}")
-        try:
-            data = yaml.safe_load(p.read_text()) or {}
-        except yaml.YAMLError as e:
-            raise ConfigError(f"config: {path} is not valid YAML: {str(e).splitlines()[0]}") from None
+        data = read_config(path)
     if not isinstance(data, dict):
         raise ConfigError("config: the top level must be a mapping of sections")
     cfg = _merge(copy.deepcopy(DEFAULTS), copy.deepcopy(data))
@@ -225,37 +288,93 @@ TOLERANCE = {"float64": 1e-8, "float32": 1e-5}
 FLOAT32_TOLERANCE_MIN = 1e-6
 
 
-def _num(cfg, key, lo=None, hi=None, lo_open=False, hi_open=False, allow_none=False, integer=False):
+def _node(cfg, key):
+    """(section dict, last key) of a dotted setting."""
     sec, _, k = key.rpartition(".")
     node = cfg
     for part in sec.split(".") if sec else []:
         node = node[part]
+    return node, k
+
+
+def _num(cfg, key, lo=None, hi=None, lo_open=False, hi_open=False, allow_none=False, integer=False):
+    """A numeric setting: a finite number (an integer where ``integer``) in [lo, hi] (open ends
+    where asked); None only where ``allow_none``."""
+    node, k = _node(cfg, key)
     v = node[k] = _as_number(node[k])
     if v is None and allow_none:
         return
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise ConfigError(f"{key}: expected a number, got {v!r}")
-    if integer and int(v) != v:
-        raise ConfigError(f"{key}: expected an integer, got {v!r}")
     if v != v:
         raise ConfigError(f"{key}: is NaN")
+    try:
+        finite = math.isfinite(v)
+    except OverflowError:             # an int beyond float range
+        finite = False
+    if not finite:
+        raise ConfigError(f"{key}: must be a finite number, got {v!r}")
+    if integer and int(v) != v:
+        raise ConfigError(f"{key}: expected an integer, got {v!r}")
     if lo is not None and (v < lo or (lo_open and v == lo)):
         raise ConfigError(f"{key}: must be {'>' if lo_open else '>='} {lo}, got {v!r}")
     if hi is not None and (v > hi or (hi_open and v == hi)):
         raise ConfigError(f"{key}: must be {'<' if hi_open else '<='} {hi}, got {v!r}")
 
 
+def _choice(cfg, key, options):
+    """A setting that is one of ``options`` (strings)."""
+    node, k = _node(cfg, key)
+    v = node[k]
+    if not isinstance(v, str) or v not in options:
+        raise ConfigError(f"{key}: must be one of {' | '.join(options)}, got {v!r}"
+                          f"{_suggest(v, options) if isinstance(v, str) else ''}")
+
+
+def _structure(cfg) -> None:
+    """Every section of the schema present as a mapping, every key of it present and known (a
+    dict given to ``mpsjax.build`` by hand, ``--set geometry=1``)."""
+    if not isinstance(cfg, dict):
+        raise ConfigError(f"config: expected a mapping of sections, got {type(cfg).__name__}")
+    for k in cfg:
+        if k not in DEFAULTS:
+            raise ConfigError(f"{k}: unknown key{_suggest(k, DEFAULTS)}")
+    for sec, default in DEFAULTS.items():
+        if sec not in cfg:
+            raise ConfigError(f"{sec}: missing (give a config resolved by mpsjax.load_config)")
+        if isinstance(default, dict) and not isinstance(cfg[sec], dict):
+            raise ConfigError(f"{sec}: expected a section (mapping), got {cfg[sec]!r}")
+        if isinstance(default, dict) and sec not in _FREE_SECTIONS:
+            for k in cfg[sec]:
+                if k not in default:
+                    raise ConfigError(f"{sec}.{k}: unknown key{_suggest(k, default)}")
+            for k in default:
+                if k not in cfg[sec]:
+                    raise ConfigError(f"{sec}.{k}: missing (give a config resolved by "
+                                      "mpsjax.load_config)")
+        for k in (cfg[sec] if sec in _FREE_SECTIONS else ()):
+            if not isinstance(k, str):
+                raise ConfigError(f"{sec}.{k}: a key must be a name, got {k!r}")
+
+
 def validate(cfg: dict) -> None:
+    """The one check of a resolved config, run by ``load_config`` (so by ``mpsjax check`` and
+    ``mpsjax run``), ``mpsjax.build``, every sweep member and calibration twin: each setting's
+    type, finite range and meaning, then the resource estimate against the memory limit
+    (``resources``; SizeWarning for a very long run or very many files).  Fills the defaults
+    that follow other settings (pressure.tolerance, pressure.surface_threshold)."""
+    _structure(cfg)
     if cfg["scene"] is None:
         raise ConfigError(f"scene: missing (one of: {', '.join(sorted(SCENES))})")
+    if not isinstance(cfg["scene"], str):
+        raise ConfigError(f"scene: expected a scene name, got {cfg['scene']!r}")
     if cfg["scene"] not in SCENES:
         raise ConfigError(f"scene: unknown scene {cfg['scene']!r}{_suggest(str(cfg['scene']), SCENES)}")
     try:
         Scheme.from_name(cfg["scheme"])
     except SchemeError as e:
         raise ConfigError(str(e)) from None
-    if cfg["precision"] not in ("float32", "float64"):
-        raise ConfigError(f"precision: must be float32 or float64, got {cfg['precision']!r}")
+    _choice(cfg, "precision", ("float32", "float64"))
     _num(cfg, "particles.spacing", 0, lo_open=True, allow_none=True)
     _num(cfg, "particles.re_number_density", 1.0, 6.0, lo_open=True)
     _num(cfg, "particles.re_laplacian", 1.0, 6.0, lo_open=True)
@@ -267,7 +386,7 @@ def validate(cfg: dict) -> None:
     _num(cfg, "time.dt_max", 0, lo_open=True, allow_none=True)
     _num(cfg, "time.dt_min", 0, lo_open=True)
     _num(cfg, "time.viscous_number", 0, lo_open=True)
-    _num(cfg, "time.chunk", 1, integer=True)
+    _num(cfg, "time.chunk", 1, MAX_CHUNK, integer=True)
     if cfg["pressure"]["tolerance"] is None:   # the precision's default
         cfg["pressure"]["tolerance"] = TOLERANCE[cfg["precision"]]
     _num(cfg, "pressure.tolerance", 0, 1, lo_open=True, hi_open=True)
@@ -280,31 +399,30 @@ def validate(cfg: dict) -> None:
     _surface_section(cfg)
     _num(cfg, "pressure.ecs_gamma", 0, 1, lo_open=True)
     _num(cfg, "pressure.gc_det_min", 0)
-    if cfg["pressure"]["normalisation"] not in ("lattice", "paper"):
-        raise ConfigError("pressure.normalisation: must be 'lattice' or 'paper', "
-                          f"got {cfg['pressure']['normalisation']!r}")
-    if cfg["pressure"]["preconditioner"] not in ("jacobi", "two_level"):
-        raise ConfigError("pressure.preconditioner: must be 'jacobi' or 'two_level', "
-                          f"got {cfg['pressure']['preconditioner']!r}")
+    _choice(cfg, "pressure.normalisation", ("lattice", "paper"))
+    _choice(cfg, "pressure.preconditioner", ("jacobi", "two_level"))
     _num(cfg, "pressure.coarse_cell", 1.0)
     _validate_rest(cfg)
 
 
+OPTIMIZERS = ("adam",)             # calibration.optimizer (mpsjax/calibration.py)
+GAS_SIDES = ("periodic", "wall", "outflow")   # gas.boundaries entries (mpsjax/gas.py)
+
+# time.chunk: steps per jitted scan (its probe rows are stacked: chunk x columns per chunk)
+MAX_CHUNK = 100_000
+
+
 def _validate_rest(cfg: dict) -> None:
     """``validate``, continued: anti-clustering, neighbours, divergence, output, checkpoints,
-    effects, gravity, then the gas sections and the scene's own checks."""
+    effects, gravity, then the gas sections, the scene's own checks and the resources."""
     _num(cfg, "anticlustering.alpha", 0)
     _num(cfg, "anticlustering.beta", 0)
     _num(cfg, "anticlustering.sound_speed", 0, allow_none=True)
     _num(cfg, "anticlustering.distance_ratio", 0, 2, lo_open=True)
-    if cfg["neighbors"]["backend"] not in ("hash", "jax_md"):
-        raise ConfigError(f"neighbors.backend: unknown backend {cfg['neighbors']['backend']!r} "
-                          "(hash | jax_md)")
-    if cfg["neighbors"]["backend"] == "jax_md":
-        import importlib.util
-        if importlib.util.find_spec("jax_md") is None:
-            raise ConfigError("neighbors.backend: jax_md needs the jax-md package "
-                              "(pip install 'mpsjax[jaxmd]')")
+    _choice(cfg, "neighbors.backend", ("hash", "jax_md"))
+    if cfg["neighbors"]["backend"] == "jax_md" and importlib.util.find_spec("jax_md") is None:
+        raise ConfigError("neighbors.backend: jax_md needs the jax-md package "
+                          "(pip install 'mpsjax[jaxmd]')")
     _num(cfg, "neighbors.skin", 0, 5, lo_open=True)
     _num(cfg, "neighbors.capacity_factor", 1, 10)
     _num(cfg, "divergence.pressure_factor", 0, lo_open=True)
@@ -318,18 +436,15 @@ def _validate_rest(cfg: dict) -> None:
     _num(cfg, "checkpoint.every_steps", 0, integer=True)
     _num(cfg, "checkpoint.every_minutes", 0)
     _num(cfg, "checkpoint.keep", 1, integer=True)
-    if cfg["effects"] is not None:
-        if not isinstance(cfg["effects"], list):
-            raise ConfigError(f"effects: expected a list, got {cfg['effects']!r}")
-        for e in cfg["effects"]:
-            if e not in EFFECTS and e not in STRUCTURAL and e not in BOUNDARY and e not in CORRECTIONS:
-                known = list(EFFECTS) + list(CORRECTIONS) + list(STRUCTURAL) + list(BOUNDARY)
-                raise ConfigError(f"effects: unknown effect {e!r}{_suggest(str(e), known)}")
+    _effects(cfg)
     if cfg["gravity"] is not None:
         g = cfg["gravity"]
         if not isinstance(g, list) or not all(isinstance(c, (int, float)) and not isinstance(c, bool)
                                               for c in g):
             raise ConfigError(f"gravity: expected a list of numbers, got {g!r}")
+        if not all(math.isfinite(c) for c in map(float, g)):
+            raise ConfigError(f"gravity: every component must be a finite number, got {g!r}")
+    _tool_sections(cfg)
     scene = SCENES[cfg["scene"]]
     _gas_section(cfg, scene)
     scene.check(cfg)
@@ -340,6 +455,93 @@ def _validate_rest(cfg: dict) -> None:
     dt_max = scene.setting(cfg, "time.dt_max")
     if dt_max is not None and cfg["time"]["dt_min"] >= dt_max:
         raise ConfigError(f"time.dt_min: {cfg['time']['dt_min']} must be below time.dt_max ({dt_max})")
+    _resources(cfg, scene)
+
+
+def _effects(cfg) -> None:
+    """effects: None (the scene's) or a list of distinct known effect names."""
+    effects = cfg["effects"]
+    if effects is None:
+        return
+    if not isinstance(effects, list):
+        raise ConfigError(f"effects: expected a list of effect names, got {effects!r}")
+    known = list(EFFECTS) + list(CORRECTIONS) + list(STRUCTURAL) + list(BOUNDARY)
+    for e in effects:
+        if not isinstance(e, str):
+            raise ConfigError(f"effects: expected effect names, got {e!r} in {effects!r}")
+        if e not in known:
+            raise ConfigError(f"effects: unknown effect {e!r}{_suggest(e, known)}")
+    dup = sorted({e for e in effects if effects.count(e) > 1})
+    if dup:
+        raise ConfigError(f"effects: {', '.join(dup)} listed more than once (each effect is "
+                          "applied once)")
+
+
+def _tool_sections(cfg) -> None:
+    """The types of calibration:, sweep: and limits: (their meaning is checked by
+    mpsjax.calibration and mpsjax.sweep, which need the built scene)."""
+    cal = cfg["calibration"]
+    _choice(cfg, "calibration.optimizer", OPTIMIZERS)
+    _num(cfg, "calibration.learning_rate", 0, lo_open=True)
+    _num(cfg, "calibration.iterations", 0, integer=True)
+    _num(cfg, "calibration.chunk", 1, integer=True, allow_none=True)
+    for k in ("reference", "probe"):
+        if not isinstance(cal[k], str):
+            raise ConfigError(f"calibration.{k}: expected a name, got {cal[k]!r}")
+    for sec, k in (("calibration", "truth"), ("calibration", "parameters"),
+                   ("sweep", "parameters")):
+        if cfg[sec][k] is not None and not isinstance(cfg[sec][k], dict):
+            raise ConfigError(f"{sec}.{k}: expected a mapping {{setting key: ...}}, got "
+                              f"{cfg[sec][k]!r}")
+    if cal["truth"] is not None:
+        for k, v in cal["truth"].items():
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ConfigError(f"calibration.truth.{k}: expected a finite number, got {v!r}")
+    _num(cfg, "sweep.batch", 1, integer=True, allow_none=True)
+    m = cfg["sweep"]["metrics"]
+    if m is not None and (not isinstance(m, list) or not all(isinstance(c, str) for c in m)):
+        raise ConfigError(f"sweep.metrics: expected a list of column names, got {m!r}")
+    _num(cfg, "limits.max_memory_gb", 0, lo_open=True, allow_none=True)
+
+
+def estimate(cfg) -> resources.Estimate:
+    """The resources of a checked config (``resources.Estimate``), from the scene's counts
+    (``Scene.size``) without building anything."""
+    scene = SCENES[cfg["scene"]]
+    size = scene.size(cfg)
+    nb = cfg["neighbors"]
+    r_search = max(cfg["particles"]["re_number_density"], cfg["particles"]["re_laplacian"])
+    slots, tight = resources.neighbour_slots(scene.dim, r_search, nb["skin"], nb["capacity_factor"])
+    l0 = scene.setting(cfg, "particles.spacing")
+    t_end, dt_max = scene.setting(cfg, "time.t_end"), scene.setting(cfg, "time.dt_max")
+    tm, nu = cfg["time"], cfg["fluid"]["viscosity"]
+    # the Courant step of the velocity scale (driver.courant_dt)
+    dt = min(dt_max, tm["courant"] * l0 / max(size.velocity_scale, 1e-300),
+             tm["viscous_number"] * l0 ** 2 / nu if nu > 0 else math.inf)
+    steps = math.ceil(t_end / dt - 1e-9)
+    interval = cfg["output"]["interval"] or t_end / 10
+    snaps = (min(math.floor(t_end / interval * (1 + 1e-12)), 10 ** 15) + 1) if cfg["output"]["vtk"] else 0
+    return resources.Estimate(
+        particles=size.particles, inactive=size.inactive, slots=slots, tight_slots=tight,
+        gas_cells=size.gas_cells, itemsize=8 if cfg["precision"] == "float64" else 4,
+        steps=steps + snaps, snapshots=snaps)
+
+
+def _resources(cfg, scene) -> None:
+    """The run's memory estimate against the limit (ConfigError naming the setting to change);
+    a SizeWarning for a very long run or very many snapshot files."""
+    est = estimate(cfg)
+    parts = est.parts
+    if parts["gas"] > parts["particles"]:
+        change, what = "gas.cells_per_mm", f"the gas grid of {est.gas_cells:.3g} cells"
+    elif est.inactive > est.particles - est.inactive:
+        change, what = "time.t_end", (f"the inflow's {est.inactive:.3g} particle slots (allocated "
+                                      "up to t_end)")
+    else:
+        change, what = "particles.spacing", f"{est.particles:.3g} particles"
+    resources.check_memory(est.bytes, cfg["limits"]["max_memory_gb"], what, change)
+    for w in resources.size_warnings(est):
+        warnings.warn(w, SizeWarning, stacklevel=2)
 
 
 def _surface_section(cfg) -> None:
@@ -369,7 +571,6 @@ def _gas_section(cfg, scene) -> None:
     """Validate ``gas:`` and ``coupling:``; move the jet scenes' former ``geometry.gas_*`` keys
     there (with a FutureWarning; a conflicting value is an error); settings of either section
     on a scene without the 'gas' effect are an error (they would be ignored)."""
-    import warnings
     geo, gas = cfg["geometry"], cfg["gas"]
     for old, new in _LEGACY_GAS.items():
         if old in geo and "gas" in scene.effects:
@@ -390,7 +591,9 @@ def _gas_section(cfg, scene) -> None:
     _num(cfg, "gas.sponge_rate", 0)
     _num(cfg, "gas.reference_pressure")
     b = gas["boundaries"]
-    if b is not None and (not isinstance(b, list) or len(b) != scene.dim):
+    sides = lambda e: isinstance(e, str) and e in GAS_SIDES   # noqa: E731
+    if b is not None and (not isinstance(b, list) or len(b) != scene.dim or not all(
+            sides(e) or (isinstance(e, list) and len(e) == 2 and all(map(sides, e))) for e in b)):
         raise ConfigError(f"gas.boundaries: expected a list of {scene.dim} entries (one per axis: "
                           f"periodic | wall | outflow | [lower, upper]), got {b!r}")
     _num(cfg, "coupling.alpha_large", 0, 1, lo_open=True)

@@ -9,3 +9,8 @@ class ConfigError(ValueError):
 class RolloutError(RuntimeError):
     """A rollout that cannot be used: unconverged pressure solve, non-finite values, or a
     neighbour list that kept overflowing."""
+
+
+class SizeWarning(UserWarning):
+    """A run that will be very long or write very many files (mpsjax.resources): it is allowed,
+    but the one-line message gives the expected steps and files."""

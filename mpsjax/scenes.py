@@ -56,6 +56,14 @@ class SceneData:
 
 
 @dataclasses.dataclass(frozen=True)
+class SceneSize:
+    particles: int                  # every slot the builder allocates
+    inactive: int                   # of which inactive at the start (the inflow's slots)
+    gas_cells: int
+    velocity_scale: float           # U of SceneData (the expected-steps estimate)
+
+
+@dataclasses.dataclass(frozen=True)
 class Scene:
     name: str
     dim: int
@@ -64,6 +72,12 @@ class Scene:
     defaults: Dict[str, object]     # dotted setting -> scene default (for None settings)
     effects: Tuple[str, ...]
     builder: Callable
+    sizer: Callable                 # (cfg, scene) -> SceneSize, without building anything
+
+    def size(self, cfg) -> "SceneSize":
+        """Particles (inflow slots included), gas cells and the velocity scale of a checked
+        config, counted from the geometry without building the particles (mpsjax.resources)."""
+        return self.sizer(cfg, self)
 
     def check(self, cfg):
         for k, v in cfg["geometry"].items():
@@ -71,10 +85,11 @@ class Scene:
                 m = difflib.get_close_matches(k, list(self.geometry), n=1)
                 hint = f" (did you mean '{m[0]}'?)" if m else ""
                 raise ConfigError(f"geometry.{k}: unknown key for scene {self.name}{hint}")
-            default = self.geometry[k]
-            if isinstance(default, (int, float)) and (isinstance(v, bool) or not isinstance(v, (int, float))):
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
                 raise ConfigError(f"geometry.{k}: expected a number, got {v!r}")
-            if isinstance(default, (int, float)) and v <= 0 and k not in ("omega", "strain_rate", "velocity"):
+            if not math.isfinite(v):
+                raise ConfigError(f"geometry.{k}: must be finite, got {v!r}")
+            if v <= 0 and k not in ("omega", "strain_rate", "velocity"):
                 raise ConfigError(f"geometry.{k}: must be > 0, got {v!r}")
         g = cfg["gravity"]
         if g is not None and len(g) != self.dim:
@@ -274,6 +289,83 @@ def wall_layers(cfg) -> int:
                                  cfg["particles"]["re_laplacian"]) - 1e-9))
 
 
+def _axis_count(lo, hi, l0):
+    """Points of ``lattice`` along one axis."""
+    return int(round((hi - lo) / l0)) + 1
+
+
+def size_patch(cfg, scene: Scene) -> SceneSize:
+    """``build_patch``'s particles: (round(L/l0) + 1)^d."""
+    g, l0 = scene.geom(cfg), scene.setting(cfg, "particles.spacing")
+    n = _axis_count(-g["length"] / 2, g["length"] / 2, l0) ** scene.dim
+    U = g["omega"] * g["length"] / math.sqrt(2) if "omega" in g else g["velocity"]
+    return SceneSize(n, 0, 0, abs(U))
+
+
+def size_drop(cfg, scene: Scene) -> SceneSize:
+    """``build_drop``'s particles: lattice points within R, counted row by row."""
+    g, l0 = scene.geom(cfg), scene.setting(cfg, "particles.spacing")
+    R = g["radius"]
+    m = int(math.ceil(R / l0))
+    ax = -m * l0 + l0 * np.arange(_axis_count(-m * l0, m * l0, l0))
+    n = sum(int(np.count_nonzero(np.hypot(x, ax) <= R * (1 + 1e-12))) for x in ax)
+    return SceneSize(n, 0, 0, abs(g["strain_rate"]) * R)
+
+
+def size_tank(cfg, scene: Scene) -> SceneSize:
+    """``build_tank``'s particles: the fluid block and the wall/dummy layers of ``tank``,
+    counted per axis (walls: every lattice point minus those of depth 0)."""
+    g, d = scene.geom(cfg), scene.dim
+    l0, layers = scene.setting(cfg, "particles.spacing"), wall_layers(cfg)
+    if "column_width" in g:
+        interior = [g["tank_length"], g["tank_height"]] + ([g["tank_depth"]] if d == 3 else [])
+        fluid_hi = [g["column_width"], g["column_height"]] + ([g["tank_depth"]] if d == 3 else [])
+        H = g["column_height"]
+    else:
+        W, H = g["width"], g["depth"]
+        interior = [W, H + 4 * l0] + ([W] if d == 3 else [])
+        fluid_hi = [W, H] + ([W] if d == 3 else [])
+    fluid = math.prod(_axis_count(0.5 * l0, h - 0.5 * l0, l0) for h in fluid_hi)
+    total, inner = 1, 1
+    for a in range(d):
+        lo = -(layers - 0.5) * l0
+        hi = interior[a] - 0.5 * l0 if a == 1 else interior[a] + (layers - 0.5) * l0
+        x = lo + l0 * np.arange(_axis_count(lo, hi, l0))
+        deep = np.ceil(-x / l0 - 1e-9) >= 1
+        if a != 1:
+            deep |= np.ceil((x - interior[a]) / l0 - 1e-9) >= 1
+        total, inner = total * len(x), inner * int(np.count_nonzero(~deep))
+    gmag = float(np.linalg.norm(scene.setting(cfg, "gravity")))
+    return SceneSize(fluid + total - inner, 0, 0, math.sqrt(2 * gmag * H) if gmag > 0 else 1.0)
+
+
+def size_jet(cfg, scene: Scene) -> SceneSize:
+    """``build_jet``'s particles (the channel's fluid, its walls, the inflow's inactive slots
+    up to t_end) and gas cells, counted from the nozzle (``inflow.Nozzle``) and the box."""
+    nz = _nozzle(cfg, scene)
+    d, m, layers = scene.dim, nz.across, nz.layers
+    half = 0.5 * m * nz.spacing
+    n_lat = m + 2 * layers
+    offs = (np.arange(n_lat) + 0.5 - 0.5 * n_lat) * nz.spacing
+    open_ = int(np.count_nonzero(np.ceil((np.abs(offs) - half) / nz.spacing - 1e-9) < 1))
+    walls = (n_lat ** (d - 1) - open_ ** (d - 1)) * (nz.channel_layers + layers)
+    t_end = float(scene.setting(cfg, "time.t_end"))
+    slots = math.ceil(nz.slots_for(t_end) / nz.per_layer) * nz.per_layer
+    fluid = nz.channel_layers * nz.per_layer
+    shape = _jet_gas_shape(cfg["gas"], scene.geom(cfg), d, nz.inlet - layers * nz.spacing - 2e-4)
+    return SceneSize(fluid + walls + slots, slots, math.prod(shape), nz.velocity)
+
+
+def _nozzle(cfg, scene: Scene) -> Nozzle:
+    """The jet scenes' nozzle: exit at x = 0, opening geometry.width, speed geometry.velocity."""
+    g, d = scene.geom(cfg), scene.dim
+    l0 = float(scene.setting(cfg, "particles.spacing"))
+    re = max(cfg["particles"]["re_number_density"], cfg["particles"]["re_laplacian"]) * l0
+    return Nozzle(dim=d, axis=0, exit=0.0, centre=(0.0,) * (d - 1), width=g["width"],
+                  length=max(g["channel_length"], re), velocity=g["velocity"], spacing=l0,
+                  layers=wall_layers(cfg))
+
+
 def build_jet(cfg, scene: Scene):
     """Liquid jet into still gas (paper sec. 4.3; ``jet2d``, ``jet3d``): a nozzle channel along
     +x (exit at x = 0, opening ``geometry.width``, fluid moving at ``geometry.velocity``), the
@@ -285,9 +377,7 @@ def build_jet(cfg, scene: Scene):
     t_end = float(scene.setting(cfg, "time.t_end"))
     re = max(cfg["particles"]["re_number_density"], cfg["particles"]["re_laplacian"]) * l0
     layers = wall_layers(cfg)
-    nz = Nozzle(dim=d, axis=0, exit=0.0, centre=(0.0,) * (d - 1), width=g["width"],
-                length=max(g["channel_length"], re), velocity=g["velocity"], spacing=l0,
-                layers=layers)
+    nz = _nozzle(cfg, scene)
     pos, vel, kind, active = nz.particles(nz.slots_for(t_end))
     gcfg = _jet_gas(cfg["gas"], g, d, nz.inlet - layers * l0 - 2e-4)
     rho = cfg["fluid"]["density"]
@@ -300,9 +390,7 @@ def build_jet(cfg, scene: Scene):
 def _jet_gas(gs, g, d, upstream) -> gas_mod.GasConfig:
     """The jet's gas box from the config's ``gas:`` section: from ``upstream`` (behind the
     nozzle's inlet) to geometry.box_length along the jet, box_height across."""
-    per_mm = gs["cells_per_mm"]
-    lengths = [g["box_length"] - upstream] + [g["box_height"]] * (d - 1)
-    shape = tuple(max(8, round(L * 1e3 * per_mm)) for L in lengths)
+    shape = _jet_gas_shape(gs, g, d, upstream)
     domain = ((upstream, g["box_length"]),) + ((-0.5 * g["box_height"], 0.5 * g["box_height"]),) * (d - 1)
     # gas.boundaries: gas.GasConfig boundaries per axis (the jet yamls open every side,
     # pressure outflow: docs/two_phase.md); default a periodic jet axis and walls across, with
@@ -319,6 +407,12 @@ def _jet_gas(gs, g, d, upstream) -> gas_mod.GasConfig:
                              reference_pressure=float(gs["reference_pressure"]),
                              sponge=((0, "upper", sponge_cells, gs["sponge_rate"]),)
                              if sponge else ())
+
+
+def _jet_gas_shape(gs, g, d, upstream):
+    """Cells of the jet's gas box along each axis: gas.cells_per_mm per mm, at least 8."""
+    lengths = [g["box_length"] - upstream] + [g["box_height"]] * (d - 1)
+    return tuple(max(8, round(L * 1e3 * gs["cells_per_mm"])) for L in lengths)
 
 
 def clusters(state: State, idx, radius, far):
@@ -393,8 +487,12 @@ def jet_probes(nozzle, gcfg, l0, re, rho_l):
 
 
 
+_SIZERS = {build_patch: size_patch, build_drop: size_drop, build_tank: size_tank,
+           build_jet: size_jet}
+
+
 def _scene(name, dim, summary, geometry, defaults, effects, builder):
-    return Scene(name, dim, summary, geometry, defaults, tuple(effects), builder)
+    return Scene(name, dim, summary, geometry, defaults, tuple(effects), builder, _SIZERS[builder])
 
 
 # the jet nozzle and gas box of the paper's sec. 4.3 (jet2d: a sheet; jet3d: a square jet); the

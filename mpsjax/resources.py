@@ -1,0 +1,140 @@
+"""What a run will need, estimated from its settings before anything is allocated: particles,
+neighbour-list slots, gas-grid cells, bytes of memory per device, steps and snapshot files
+(docs/config.md, "Input validation and resource limits").
+
+The memory model is one formula, ``memory_bytes``, with the byte coefficients below (float64;
+float32 scales the per-particle, per-slot and per-cell terms by itemsize / 8).  They were fitted
+to the peak RSS of short CPU runs (scripts/resource_calibration.py, docs/config.md); refit them
+there after a change of the memory per particle."""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from .errors import ConfigError
+
+# -- the memory model: bytes = BASE + s (N (PER_PARTICLE + slots PER_SLOT) + cells PER_CELL),
+#    s = itemsize / 8 (scripts/resource_calibration.py; docs/config.md)
+BASE_BYTES = 850e6     # interpreter, jax, XLA's compiler and the compiled programs (swirl2d, 121 p.)
+PER_PARTICLE = 2000.0  # state, scene data, snapshots, probe rows: per particle (active or a slot)
+PER_SLOT = 100.0       # per particle and slot of its skin neighbour list (the list, the tight list,
+                       # the pair geometry and the step's pair temporaries, per skin slot)
+PER_CELL = 1000.0      # per gas-grid cell (staggered velocity, pressure, the projection's work)
+
+# -- warnings (allowed, but announced): steps, particle-steps, snapshot files
+WARN_STEPS = 100_000
+WARN_PARTICLE_STEPS = 1e10
+WARN_FILES = 1000
+
+
+@dataclasses.dataclass(frozen=True)
+class Estimate:
+    """The resources of one run (one member of a sweep)."""
+
+    particles: int          # every slot, the inflow's inactive ones included
+    inactive: int           # of which inactive at the start (the jet's inflow slots)
+    slots: int              # neighbour-list slots per particle (skin list capacity)
+    tight_slots: int        # slots of the per-step compacted list (within r_search)
+    gas_cells: int
+    itemsize: int           # bytes of a float (8: float64, 4: float32)
+    steps: int              # expected time steps (t_end / dt of the scene's speed scale)
+    snapshots: int          # particle snapshot files (0 with output.vtk false)
+
+    @property
+    def parts(self) -> dict:
+        """Bytes of the particle and the gas terms of ``memory_bytes`` (no base)."""
+        s = self.itemsize / 8
+        return {"particles": s * self.particles * (PER_PARTICLE + self.slots * PER_SLOT),
+                "gas": s * self.gas_cells * PER_CELL}
+
+    @property
+    def bytes(self) -> int:
+        return memory_bytes(self.particles, self.slots, self.gas_cells, self.itemsize)
+
+    def as_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["bytes_per_device"] = self.bytes
+        d["coefficients"] = {"base": BASE_BYTES, "per_particle": PER_PARTICLE,
+                             "per_slot": PER_SLOT, "per_cell": PER_CELL}
+        return d
+
+    def describe(self) -> str:
+        """One line: particles, slots, cells, memory, steps, files."""
+        gas = f", {self.gas_cells} gas cells" if self.gas_cells else ""
+        return (f"{self.particles} particles ({self.inactive} inactive slots), {self.slots} "
+                f"neighbour slots each{gas}; ~{gb(self.bytes)} of memory per device; "
+                f"~{self.steps} steps, {self.snapshots} snapshot files")
+
+
+def memory_bytes(particles, slots, gas_cells, itemsize=8) -> int:
+    """The memory model: BASE + (itemsize/8) (N (PER_PARTICLE + slots PER_SLOT) + cells PER_CELL)."""
+    s = itemsize / 8
+    return int(BASE_BYTES + s * (particles * (PER_PARTICLE + slots * PER_SLOT)
+                                 + gas_cells * PER_CELL))
+
+
+def lattice_neighbours(dim: int, radius: float) -> int:
+    """Points of the unit lattice Z^dim other than 0 closer than ``radius`` to 0 (the neighbours
+    of an interior particle within ``radius`` l0)."""
+    m = int(math.ceil(radius))
+    ax = np.arange(-m, m + 1) ** 2
+    r2 = sum(np.ix_(*[ax] * dim)) if dim > 1 else ax
+    return int(np.count_nonzero(r2 < radius ** 2)) - 1
+
+
+def neighbour_slots(dim, r_search, skin, factor):
+    """(skin-list slots, tight slots) per particle as ``neighbors.allocate`` sizes them: the
+    lattice neighbours within r_search + skin (and within r_search) times capacity_factor (all in
+    units of l0)."""
+    cap = max(4, math.ceil(factor * lattice_neighbours(dim, r_search + skin)))
+    tight = max(4, math.ceil(factor * lattice_neighbours(dim, r_search)))
+    return cap, min(cap, tight)
+
+
+def gb(n) -> str:
+    return f"{n / 1e9:.3g} GB"
+
+
+def available_bytes():
+    """The machine's available memory (/proc/meminfo MemAvailable), or None where unknown."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def memory_limit(max_memory_gb):
+    """(bytes, where the limit comes from) of the memory a run may use: the smaller of
+    limits.max_memory_gb and MemAvailable; (None, None) when neither is known."""
+    avail = available_bytes()
+    cands = [] if avail is None else [(avail, f"the {gb(avail)} available (MemAvailable)")]
+    if max_memory_gb is not None:
+        cands.append((max_memory_gb * 1e9, f"limits.max_memory_gb = {max_memory_gb:g}"))
+    return min(cands) if cands else (None, None)
+
+
+def check_memory(needed, max_memory_gb, what, change):
+    """ConfigError naming ``change`` (the setting to change) when ``needed`` bytes exceed the
+    limit (``memory_limit``); ``what`` says what needs them."""
+    limit, source = memory_limit(max_memory_gb)
+    if limit is not None and needed > limit:
+        raise ConfigError(f"{change}: {what} needs ~{gb(needed)} of memory, more than {source}; "
+                          f"change {change} (or set limits.max_memory_gb)")
+
+
+def size_warnings(est: Estimate, interval_key="output.interval") -> list:
+    """One-line warnings of a very long run or very many snapshot files (allowed)."""
+    out = []
+    if est.steps > WARN_STEPS or est.steps * (est.particles - est.inactive) > WARN_PARTICLE_STEPS:
+        out.append(f"time.t_end: a long run: ~{est.steps} steps of {est.particles} particles "
+                   f"({est.steps * est.particles:.3g} particle-steps)")
+    if est.snapshots > WARN_FILES or (est.snapshots > 2 and est.snapshots >= est.steps):
+        out.append(f"{interval_key}: {est.snapshots} snapshot files for ~{est.steps} steps"
+                   + (" (a snapshot every step)" if est.snapshots >= est.steps else ""))
+    return out
