@@ -25,7 +25,7 @@ from . import io as mio
 from . import neighbors
 from . import operators as op
 from . import references
-from .config import ConfigError, load_config
+from .config import ConfigError, estimate, load_config, validate
 from .driver import Limits, Result
 from .gas import cell_velocity
 from .io import atomic_write_text as _atomic_write
@@ -71,7 +71,9 @@ def dtype_of(cfg):
 
 
 def build(cfg: dict) -> Built:
-    """Build the initial state, model, parameters and probes of a resolved config."""
+    """Build the initial state, model, parameters and probes of a resolved config (checked
+    again by ``config.validate``, the one check, before anything is allocated)."""
+    validate(cfg)
     scene = SCENES[cfg["scene"]]
     dtype = dtype_of(cfg)
     scheme = Scheme.from_name(cfg["scheme"])
@@ -186,6 +188,7 @@ def summary(b: Built, res: Result) -> dict:
         "particle_steps_per_s": res.steps * int(np.sum(np.asarray(res.state.active)))
         / max(res.wall_time_s, 1e-12),
         "exact": b.scene.exact,
+        "resources": estimate(b.config).as_dict(),   # made before allocation (mpsjax/resources.py)
         "jax_version": jax.__version__,
         "device": str(jax.devices()[0]),
     }

@@ -32,6 +32,7 @@ import json
 import math
 import sys
 import time
+import warnings
 from pathlib import Path
 from typing import Dict
 
@@ -42,10 +43,12 @@ import yaml
 
 from . import neighbors
 from . import references
+from . import resources
 from . import rollout as ro
 from .api import build, simulate
 from .io import atomic_write_text as _atomic, save_figure
-from .config import DEFAULTS, ConfigError, apply_set, load_config, validate
+from .config import DEFAULTS, ConfigError, apply_set, estimate, load_config, validate
+from .errors import SizeWarning
 from .scenes import SCENES
 
 # setting key -> entry of Built.params
@@ -233,9 +236,25 @@ class Problem:
         return float(np.max(np.asarray(rows["u_max"]) * np.asarray(self.dts)) / self.built.model.spacing)
 
 
+def check_size(cfg):
+    """Before anything is built: the rollout's memory (``resources.rollout_bytes``) against the
+    limit (ConfigError naming calibration.chunk), a SizeWarning for a very long fit."""
+    est = estimate(cfg)
+    cal = cfg["calibration"]
+    resources.check_memory(resources.rollout_bytes(est, cal["chunk"]),
+                           cfg["limits"]["max_memory_gb"],
+                           f"the rollout of ~{est.steps} steps of {est.particles} particles",
+                           "calibration.chunk")
+    work = (cal["iterations"] + 2) * est.steps
+    if work > resources.WARN_STEPS or work * est.particles > resources.WARN_PARTICLE_STEPS:
+        warnings.warn(f"calibration.iterations: a long fit: {cal['iterations']} iterations x "
+                      f"~{est.steps} steps of {est.particles} particles", SizeWarning, stacklevel=2)
+
+
 def make_problem(cfg) -> Problem:
     """Build the calibration problem of a resolved config (runs the schedule's forward run and,
     for reference 'run', the twin run)."""
+    check_size(cfg)
     b = build(cfg)
     probe = cfg["calibration"]["probe"]
     if probe not in b.probes:

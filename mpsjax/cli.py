@@ -9,9 +9,10 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+import warnings
 
 from .api import INTERRUPTED_EXIT, run
-from .config import ConfigError, load_config
+from .config import ConfigError, estimate, load_config
 from .scenes import SCENES
 
 
@@ -52,7 +53,19 @@ def _command_module(name):
     return importlib.import_module(f"mpsjax.{name}")
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    """Warnings (SizeWarning: a very long run, very many files; FutureWarning: an old key) as
+    one line."""
+    print(f"mpsjax: warning: {message}", file=sys.stderr)
+
+
 def main(argv=None):
+    with warnings.catch_warnings():
+        warnings.showwarning = _show_warning
+        return _main(argv)
+
+
+def _main(argv=None):
     args = _parser().parse_args(argv)
     if args.command == "scenes":
         for name, s in SCENES.items():
@@ -80,6 +93,7 @@ def main(argv=None):
         if args.command == "check":
             cfg = load_config(args.config, args.set)     # validates everything; compiles nothing
             print(f"{args.config}: ok (scene {cfg['scene']}, scheme {cfg['scheme']})")
+            print(f"resources: {estimate(cfg).describe()}")
             return 0
         if args.resume:
             s = run(None, args.resume, resume=True, progress=False if args.quiet else None,

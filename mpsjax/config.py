@@ -518,13 +518,13 @@ def estimate(cfg) -> resources.Estimate:
     # the Courant step of the velocity scale (driver.courant_dt)
     dt = min(dt_max, tm["courant"] * l0 / max(size.velocity_scale, 1e-300),
              tm["viscous_number"] * l0 ** 2 / nu if nu > 0 else math.inf)
-    steps = math.ceil(t_end / dt - 1e-9)
     interval = cfg["output"]["interval"] or t_end / 10
-    snaps = (min(math.floor(t_end / interval * (1 + 1e-12)), 10 ** 15) + 1) if cfg["output"]["vtk"] else 0
+    steps, snaps = resources.expected_steps(t_end, dt, interval)
+    snaps = snaps if cfg["output"]["vtk"] else 0
     return resources.Estimate(
         particles=size.particles, inactive=size.inactive, slots=slots, tight_slots=tight,
         gas_cells=size.gas_cells, itemsize=8 if cfg["precision"] == "float64" else 4,
-        steps=steps + snaps, snapshots=snaps)
+        steps=steps, snapshots=snaps)
 
 
 def _resources(cfg, scene) -> None:

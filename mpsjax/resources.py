@@ -22,6 +22,8 @@ PER_PARTICLE = 2000.0  # state, scene data, snapshots, probe rows: per particle 
 PER_SLOT = 100.0       # per particle and slot of its skin neighbour list (the list, the tight list,
                        # the pair geometry and the step's pair temporaries, per skin slot)
 PER_CELL = 1000.0      # per gas-grid cell (staggered velocity, pressure, the projection's work)
+PER_PARTICLE_HELD = 150.0  # per particle of a built, idle member of a sweep (State + SceneData
+                           # arrays: measured 105 B in 2D, 137 B in 3D)
 
 # -- warnings (allowed, but announced): steps, particle-steps, snapshot files
 WARN_STEPS = 100_000
@@ -75,6 +77,25 @@ def memory_bytes(particles, slots, gas_cells, itemsize=8) -> int:
                                  + gas_cells * PER_CELL))
 
 
+def batch_bytes(est: Estimate, members: int) -> int:
+    """Memory of ``members`` copies of a run vmapped on one device (a sweep's batch): one base,
+    the rest of ``memory_bytes`` per member."""
+    return int(BASE_BYTES + members * (est.bytes - BASE_BYTES))
+
+
+def held_bytes(est: Estimate, members: int) -> int:
+    """Memory of ``members`` built runs waiting on the host (a sweep builds every member first)."""
+    return int(members * est.particles * PER_PARTICLE_HELD * est.itemsize / 8)
+
+
+def rollout_bytes(est: Estimate, chunk=None) -> int:
+    """Memory of a differentiable rollout over est.steps steps in remat chunks of ``chunk``
+    steps (None: sqrt(steps), mpsjax.rollout): a saved carry per chunk plus one chunk's step
+    residuals, each counted as one step's working set (``memory_bytes`` less the base)."""
+    chunk = chunk or max(1, math.isqrt(est.steps))
+    return int(BASE_BYTES + (math.ceil(est.steps / chunk) + chunk) * (est.bytes - BASE_BYTES))
+
+
 def lattice_neighbours(dim: int, radius: float) -> int:
     """Points of the unit lattice Z^dim other than 0 closer than ``radius`` to 0 (the neighbours
     of an interior particle within ``radius`` l0)."""
@@ -91,6 +112,16 @@ def neighbour_slots(dim, r_search, skin, factor):
     cap = max(4, math.ceil(factor * lattice_neighbours(dim, r_search + skin)))
     tight = max(4, math.ceil(factor * lattice_neighbours(dim, r_search)))
     return cap, min(cap, tight)
+
+
+def expected_steps(t_end, dt, interval):
+    """(steps, snapshot files) of a run to t_end at a step dt that lands on every output time
+    k interval (driver.simulate: each interval takes ceil(interval/dt) steps), snapshots at
+    t = 0 and the output times."""
+    n_int = min(math.floor(t_end / interval * (1 + 1e-12)), 10 ** 15)
+    per = math.ceil(min(interval, t_end) / dt - 1e-9)
+    rest = max(t_end - n_int * interval, 0.0)
+    return int(n_int * per + math.ceil(rest / dt - 1e-9)), int(n_int + 1)
 
 
 def gb(n) -> str:
@@ -134,7 +165,8 @@ def size_warnings(est: Estimate, interval_key="output.interval") -> list:
     if est.steps > WARN_STEPS or est.steps * (est.particles - est.inactive) > WARN_PARTICLE_STEPS:
         out.append(f"time.t_end: a long run: ~{est.steps} steps of {est.particles} particles "
                    f"({est.steps * est.particles:.3g} particle-steps)")
-    if est.snapshots > WARN_FILES or (est.snapshots > 2 and est.snapshots >= est.steps):
+    every = est.snapshots > 100 and est.snapshots >= est.steps
+    if est.snapshots > WARN_FILES or every:
         out.append(f"{interval_key}: {est.snapshots} snapshot files for ~{est.steps} steps"
-                   + (" (a snapshot every step)" if est.snapshots >= est.steps else ""))
+                   + (" (a snapshot every step)" if every else ""))
     return out

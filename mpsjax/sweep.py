@@ -21,7 +21,9 @@ import dataclasses
 import io
 import itertools
 import json
+import math
 import sys
+import warnings
 from pathlib import Path
 from typing import Dict, List
 
@@ -30,9 +32,13 @@ import jax.numpy as jnp
 import numpy as np
 import yaml
 
-from . import driver, neighbors
+from . import driver, neighbors, resources
 from .api import build
-from .config import ConfigError, apply_set, load_config, validate
+from .config import ConfigError, apply_set, estimate, load_config, validate
+from .errors import SizeWarning
+
+# the largest grid a sweep holds (its member configs are built one by one on the host)
+MAX_MEMBERS = 100_000
 from .io import atomic_write_text, save_figure
 from .rows import merge
 
@@ -47,14 +53,20 @@ def parse_param(text: str):
             parts = spec.split(":")
             if len(parts) != 3:
                 raise ValueError
-            lo, hi, n = float(parts[0]), float(parts[1]), int(parts[2])
-            if n < 1:
+            lo, hi, n = float(parts[0]), float(parts[1]), float(parts[2])
+            if not (n >= 1 and n.is_integer()) or not (math.isfinite(lo) and math.isfinite(hi)):
                 raise ValueError
+            n = int(n)
+            if n > MAX_MEMBERS:
+                raise ConfigError(f"--param {key}: {n} values; a sweep holds at most "
+                                  f"{MAX_MEMBERS} members")
             values = [float(v) for v in np.linspace(lo, hi, n)]
         else:
             values = [float(v) for v in spec.split(",") if v.strip()]
-            if not values:
+            if not values or not all(map(math.isfinite, values)):
                 raise ValueError
+    except ConfigError:
+        raise
     except ValueError:
         raise ConfigError(f"--param {key}: expected LO:HI:N (N >= 1) or a list V1,V2,..., got "
                           f"{spec!r}") from None
@@ -66,7 +78,36 @@ def grid(specs) -> List[Dict[str, float]]:
     keys = [k for k, _ in specs]
     if len(set(keys)) != len(keys):
         raise ConfigError(f"--param: a key is given twice ({', '.join(keys)})")
+    n = math.prod(len(v) for _, v in specs)
+    if n > MAX_MEMBERS:
+        raise ConfigError(f"--param: the grid has {n} members; a sweep holds at most {MAX_MEMBERS}")
     return [dict(zip(keys, combo)) for combo in itertools.product(*[v for _, v in specs])]
+
+
+# members built on the host before the first batch runs: more than this is announced
+WARN_MEMBERS = 1000
+
+
+def check_size(cfg, specs):
+    """Before any member is built: the memory of one batch of sweep.batch members
+    (``resources.batch_bytes``, per device) plus every member's built state (``build_members``
+    holds them all) against the limit (ConfigError naming sweep.batch, or the grid), and a
+    SizeWarning for a very long sweep."""
+    n = math.prod(len(v) for _, v in specs)
+    est = estimate(cfg)
+    batch = min(cfg["sweep"]["batch"] or n, n)
+    per_device = math.ceil(batch / len(jax.devices()))
+    held = resources.held_bytes(est, n)
+    change = "sweep.batch" if batch > 1 and held < resources.batch_bytes(est, per_device) else "--param"
+    resources.check_memory(resources.batch_bytes(est, per_device) + held,
+                           cfg["limits"]["max_memory_gb"],
+                           f"a sweep of {n} members in batches of {batch} ({per_device} per "
+                           "device)", change)
+    if n > WARN_MEMBERS or n * est.steps > resources.WARN_STEPS or \
+            n * est.steps * est.particles > resources.WARN_PARTICLE_STEPS:
+        warnings.warn(f"sweep: a long sweep: {n} members (each built before the first batch) x "
+                      f"~{est.steps} steps of {est.particles} particles", SizeWarning, stacklevel=2)
+    return n
 
 
 def member_configs(cfg, combos):
@@ -236,6 +277,7 @@ def sweep(cfg, specs, out_dir=None, log=None):
     """Run the grid ``specs`` [(key, values)] of ``cfg``; write DIR/sweep.csv, sweep.json and
     sweep.png when ``out_dir`` is given.  Returns (rows, info)."""
     combos = grid(specs)
+    check_size(cfg, specs)
     cfgs = member_configs(cfg, combos)
     members = build_members(cfgs)
     batch = cfg["sweep"]["batch"] or len(members)
