@@ -414,6 +414,7 @@ def calibrate(cfg, out_dir, fresh=False, log=None) -> dict:
     ``log(line)`` is called once per iteration."""
     import orbax.checkpoint as ocp
 
+    check_size(cfg)                       # before the output directory is made
     out = Path(out_dir).absolute()
     out.mkdir(parents=True, exist_ok=True)
     ckpt_dir = out / "checkpoints"

@@ -375,6 +375,7 @@ def validate(cfg: dict) -> None:
     except SchemeError as e:
         raise ConfigError(str(e)) from None
     _choice(cfg, "precision", ("float32", "float64"))
+    _effects(cfg)
     _num(cfg, "particles.spacing", 0, lo_open=True, allow_none=True)
     _num(cfg, "particles.re_number_density", 1.0, 6.0, lo_open=True)
     _num(cfg, "particles.re_laplacian", 1.0, 6.0, lo_open=True)
@@ -436,7 +437,6 @@ def _validate_rest(cfg: dict) -> None:
     _num(cfg, "checkpoint.every_steps", 0, integer=True)
     _num(cfg, "checkpoint.every_minutes", 0)
     _num(cfg, "checkpoint.keep", 1, integer=True)
-    _effects(cfg)
     if cfg["gravity"] is not None:
         g = cfg["gravity"]
         if not isinstance(g, list) or not all(isinstance(c, (int, float)) and not isinstance(c, bool)
