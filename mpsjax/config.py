@@ -511,7 +511,8 @@ def estimate(cfg) -> resources.Estimate:
     size = scene.size(cfg)
     nb = cfg["neighbors"]
     r_search = max(cfg["particles"]["re_number_density"], cfg["particles"]["re_laplacian"])
-    slots, tight = resources.neighbour_slots(scene.dim, r_search, nb["skin"], nb["capacity_factor"])
+    slots, tight, build = resources.neighbour_slots(scene.dim, r_search, nb["skin"],
+                                                    nb["capacity_factor"])
     l0 = scene.setting(cfg, "particles.spacing")
     t_end, dt_max = scene.setting(cfg, "time.t_end"), scene.setting(cfg, "time.dt_max")
     tm, nu = cfg["time"], cfg["fluid"]["viscosity"]
@@ -523,7 +524,7 @@ def estimate(cfg) -> resources.Estimate:
     snaps = snaps if cfg["output"]["vtk"] else 0
     return resources.Estimate(
         particles=size.particles, inactive=size.inactive, slots=slots, tight_slots=tight,
-        gas_cells=size.gas_cells, itemsize=8 if cfg["precision"] == "float64" else 4,
+        build_slots=build, gas_cells=size.gas_cells, itemsize=8 if cfg["precision"] == "float64" else 4,
         steps=steps, snapshots=snaps)
 
 

@@ -2,7 +2,7 @@
 neighbour-list slots, gas-grid cells, bytes of memory per device, steps and snapshot files
 (docs/config.md, "Input validation and resource limits").
 
-The memory model is one formula, ``memory_bytes``, with the byte coefficients below (float64;
+The memory model is one formula, ``Estimate.bytes``, with the byte coefficients below (float64;
 float32 scales the per-particle, per-slot and per-cell terms by itemsize / 8).  They were fitted
 to the peak RSS of short CPU runs (scripts/resource_calibration.py, docs/config.md); refit them
 there after a change of the memory per particle."""
@@ -15,12 +15,16 @@ import numpy as np
 
 from .errors import ConfigError
 
-# -- the memory model: bytes = BASE + s (N (PER_PARTICLE + slots PER_SLOT) + cells PER_CELL),
-#    s = itemsize / 8 (scripts/resource_calibration.py; docs/config.md)
-BASE_BYTES = 850e6     # interpreter, jax, XLA's compiler and the compiled programs (swirl2d, 121 p.)
+# -- the memory model (docs/config.md, "Resource estimate"; scripts/resource_calibration.py):
+#    bytes = BASE + s (N (PER_PARTICLE + slots PER_SLOT + build_slots PER_BUILD_SLOT)
+#                      + cells PER_CELL),   s = itemsize / 8
+BASE_BYTES = 850e6     # interpreter, jax, XLA's compiler and the compiled programs (measured:
+                       # swirl2d with 121 particles peaks at 857 MB)
 PER_PARTICLE = 2000.0  # state, scene data, snapshots, probe rows: per particle (active or a slot)
 PER_SLOT = 100.0       # per particle and slot of its skin neighbour list (the list, the tight list,
-                       # the pair geometry and the step's pair temporaries, per skin slot)
+                       # the pair geometry and the step's pair temporaries)
+PER_BUILD_SLOT = 55.0  # per particle and slot of the first, generous build in neighbors.allocate
+                       # (3^d cells x a full cell each; its numpy distance check is the peak)
 PER_CELL = 1000.0      # per gas-grid cell (staggered velocity, pressure, the projection's work)
 PER_PARTICLE_HELD = 150.0  # per particle of a built, idle member of a sweep (State + SceneData
                            # arrays: measured 105 B in 2D, 137 B in 3D)
@@ -39,6 +43,7 @@ class Estimate:
     inactive: int           # of which inactive at the start (the jet's inflow slots)
     slots: int              # neighbour-list slots per particle (skin list capacity)
     tight_slots: int        # slots of the per-step compacted list (within r_search)
+    build_slots: int        # slots per particle of neighbors.allocate's first build
     gas_cells: int
     itemsize: int           # bytes of a float (8: float64, 4: float32)
     steps: int              # expected time steps (t_end / dt of the scene's speed scale)
@@ -46,20 +51,22 @@ class Estimate:
 
     @property
     def parts(self) -> dict:
-        """Bytes of the particle and the gas terms of ``memory_bytes`` (no base)."""
+        """Bytes of the particle and the gas terms of the memory model (no base)."""
         s = self.itemsize / 8
-        return {"particles": s * self.particles * (PER_PARTICLE + self.slots * PER_SLOT),
+        return {"particles": s * self.particles * (PER_PARTICLE + self.slots * PER_SLOT
+                                                   + self.build_slots * PER_BUILD_SLOT),
                 "gas": s * self.gas_cells * PER_CELL}
 
     @property
     def bytes(self) -> int:
-        return memory_bytes(self.particles, self.slots, self.gas_cells, self.itemsize)
+        return int(BASE_BYTES + sum(self.parts.values()))
 
     def as_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d["bytes_per_device"] = self.bytes
         d["coefficients"] = {"base": BASE_BYTES, "per_particle": PER_PARTICLE,
-                             "per_slot": PER_SLOT, "per_cell": PER_CELL}
+                             "per_slot": PER_SLOT, "per_build_slot": PER_BUILD_SLOT,
+                             "per_cell": PER_CELL}
         return d
 
     def describe(self) -> str:
@@ -70,16 +77,9 @@ class Estimate:
                 f"~{self.steps} steps, {self.snapshots} snapshot files")
 
 
-def memory_bytes(particles, slots, gas_cells, itemsize=8) -> int:
-    """The memory model: BASE + (itemsize/8) (N (PER_PARTICLE + slots PER_SLOT) + cells PER_CELL)."""
-    s = itemsize / 8
-    return int(BASE_BYTES + s * (particles * (PER_PARTICLE + slots * PER_SLOT)
-                                 + gas_cells * PER_CELL))
-
-
 def batch_bytes(est: Estimate, members: int) -> int:
     """Memory of ``members`` copies of a run vmapped on one device (a sweep's batch): one base,
-    the rest of ``memory_bytes`` per member."""
+    the rest of ``Estimate.bytes`` per member."""
     return int(BASE_BYTES + members * (est.bytes - BASE_BYTES))
 
 
@@ -91,7 +91,7 @@ def held_bytes(est: Estimate, members: int) -> int:
 def rollout_bytes(est: Estimate, chunk=None) -> int:
     """Memory of a differentiable rollout over est.steps steps in remat chunks of ``chunk``
     steps (None: sqrt(steps), mpsjax.rollout): a saved carry per chunk plus one chunk's step
-    residuals, each counted as one step's working set (``memory_bytes`` less the base)."""
+    residuals, each counted as one step's working set (``Estimate.bytes`` less the base)."""
     chunk = chunk or max(1, math.isqrt(est.steps))
     return int(BASE_BYTES + (math.ceil(est.steps / chunk) + chunk) * (est.bytes - BASE_BYTES))
 
@@ -106,12 +106,13 @@ def lattice_neighbours(dim: int, radius: float) -> int:
 
 
 def neighbour_slots(dim, r_search, skin, factor):
-    """(skin-list slots, tight slots) per particle as ``neighbors.allocate`` sizes them: the
-    lattice neighbours within r_search + skin (and within r_search) times capacity_factor (all in
-    units of l0)."""
+    """(skin-list slots, tight slots, first-build slots) per particle as ``neighbors.allocate``
+    sizes them: the lattice neighbours within r_search + skin (and within r_search) times
+    capacity_factor; the first build's 3^d cells of side r_search + skin, each full (all in units
+    of l0)."""
     cap = max(4, math.ceil(factor * lattice_neighbours(dim, r_search + skin)))
     tight = max(4, math.ceil(factor * lattice_neighbours(dim, r_search)))
-    return cap, min(cap, tight)
+    return cap, min(cap, tight), (3 * math.ceil(r_search + skin)) ** dim
 
 
 def expected_steps(t_end, dt, interval):

@@ -1,19 +1,35 @@
 """Config validation (mpsjax.config): every bad setting is a one-line error naming the key (via
-``mpsjax check``: exit status 2, no traceback); defaults that follow other settings."""
+``mpsjax check``: exit status 2, no traceback); defaults that follow other settings.
+
+``mpsjax check`` runs in-process (``cli.main``: no interpreter and jax import per case);
+tests/test_cli.py runs the real command line in a subprocess."""
+import contextlib
+import io
+import os
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
 import mpsjax
+from mpsjax import cli
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def _mpsjax(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "mpsjax.cli", *args], capture_output=True,
-                          text=True, cwd=cwd or ROOT, env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
+    out, err = io.StringIO(), io.StringIO()
+    old = os.getcwd()
+    os.chdir(cwd or ROOT)
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                rc = cli.main(list(args))
+            except SystemExit as e:
+                rc = e.code
+    finally:
+        os.chdir(old)
+    return subprocess.CompletedProcess(args, rc, out.getvalue(), err.getvalue())
 
 
 @pytest.mark.parametrize("args,key", [

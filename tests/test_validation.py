@@ -257,8 +257,8 @@ def test_scene_size_counts_what_the_builder_builds(config):
 def test_lattice_neighbours_and_slots():
     assert resources.lattice_neighbours(2, 1.5) == 8 and resources.lattice_neighbours(3, 1.01) == 6
     assert resources.lattice_neighbours(3, 2.6) == 72      # |j| < 2.6: 1 + 6 + 12 + 8 + 6 + 24 + 24
-    cap, tight = resources.neighbour_slots(3, 2.1, 0.5, 1.5)
-    assert cap == math.ceil(1.5 * 72) and tight <= cap
+    cap, tight, build = resources.neighbour_slots(3, 2.1, 0.5, 1.5)
+    assert cap == math.ceil(1.5 * 72) and tight <= cap and build == 9 ** 3
 
 
 def test_memory_limit_falls_back_without_meminfo(monkeypatch):
