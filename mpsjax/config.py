@@ -524,7 +524,7 @@ def estimate(cfg) -> resources.Estimate:
     snaps = snaps if cfg["output"]["vtk"] else 0
     return resources.Estimate(
         particles=size.particles, inactive=size.inactive, slots=slots, tight_slots=tight,
-        build_slots=build, gas_cells=size.gas_cells, itemsize=8 if cfg["precision"] == "float64" else 4,
+        build_slots=build, probe_bytes=size.probe_bytes, gas_cells=size.gas_cells, itemsize=8 if cfg["precision"] == "float64" else 4,
         steps=steps, snapshots=snaps)
 
 

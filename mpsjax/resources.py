@@ -16,8 +16,8 @@ import numpy as np
 from .errors import ConfigError
 
 # -- the memory model (docs/config.md, "Resource estimate"; scripts/resource_calibration.py):
-#    bytes = BASE + s (N (PER_PARTICLE + slots PER_SLOT + build_slots PER_BUILD_SLOT)
-#                      + cells PER_CELL),   s = itemsize / 8
+#    bytes = BASE + s (N (PER_PARTICLE + slots PER_SLOT + build_slots PER_BUILD_SLOT + probes)
+#                      + cells PER_CELL),   s = itemsize / 8, probes: the scene's (SceneSize)
 BASE_BYTES = 850e6     # interpreter, jax, XLA's compiler and the compiled programs (measured:
                        # swirl2d with 121 particles peaks at 857 MB)
 PER_PARTICLE = 2000.0  # state, scene data, snapshots, probe rows: per particle (active or a slot)
@@ -44,6 +44,7 @@ class Estimate:
     slots: int              # neighbour-list slots per particle (skin list capacity)
     tight_slots: int        # slots of the per-step compacted list (within r_search)
     build_slots: int        # slots per particle of neighbors.allocate's first build
+    probe_bytes: float      # bytes per particle of the scene's probes (SceneSize.probe_bytes)
     gas_cells: int
     itemsize: int           # bytes of a float (8: float64, 4: float32)
     steps: int              # expected time steps (t_end / dt of the scene's speed scale)
@@ -54,7 +55,8 @@ class Estimate:
         """Bytes of the particle and the gas terms of the memory model (no base)."""
         s = self.itemsize / 8
         return {"particles": s * self.particles * (PER_PARTICLE + self.slots * PER_SLOT
-                                                   + self.build_slots * PER_BUILD_SLOT),
+                                                   + self.build_slots * PER_BUILD_SLOT
+                                                   + self.probe_bytes),
                 "gas": s * self.gas_cells * PER_CELL}
 
     @property

@@ -61,6 +61,7 @@ class SceneSize:
     inactive: int                   # of which inactive at the start (the inflow's slots)
     gas_cells: int
     velocity_scale: float           # U of SceneData (the expected-steps estimate)
+    probe_bytes: float = 0.0        # bytes per particle of the probes' temporaries (float64)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -336,7 +337,10 @@ def size_tank(cfg, scene: Scene) -> SceneSize:
             deep |= np.ceil((x - interior[a]) / l0 - 1e-9) >= 1
         total, inner = total * len(x), inner * int(np.count_nonzero(~deep))
     gmag = float(np.linalg.norm(scene.setting(cfg, "gravity")))
-    return SceneSize(fluid + total - inner, 0, 0, math.sqrt(2 * gmag * H) if gmag > 0 else 1.0)
+    n = fluid + total - inner
+    # the dam break's front probe: K x N offsets (d floats), squared distances and the mask
+    probe = 8.0 * min(FRONT_CANDIDATES, n) * (d + 2) if "column_width" in g else 0.0
+    return SceneSize(n, 0, 0, math.sqrt(2 * gmag * H) if gmag > 0 else 1.0, probe)
 
 
 def size_jet(cfg, scene: Scene) -> SceneSize:

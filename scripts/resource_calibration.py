@@ -58,27 +58,31 @@ def measure(config, overrides):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--only")
-    ap.add_argument("--json")
+    ap.add_argument("--json", help="write the measured rows here")
+    ap.add_argument("--rows", help="tabulate measured rows from this file (no runs) against the "
+                                   "current coefficients")
     a = ap.parse_args()
-    from mpsjax import resources
-    from mpsjax.config import load_config
-    rows = []
-    print(f"{'config':12s} {'overrides':45s} {'N':>8s} {'slots':>5s} {'cells':>8s} "
-          f"{'estimate MB':>11s} {'peak RSS MB':>11s} {'est/RSS':>7s} {'wall s':>6s}")
-    for config, ov in CASES:
-        if a.only and config != a.only:
-            continue
-        cfg = load_config(ROOT / "configs" / f"{config}.yaml", ov)
-        est = resources.estimate(cfg)
-        rss, wall, rc, s = measure(config, ov)
-        row = dict(config=config, overrides=ov, rc=rc, peak_rss=rss, wall_s=wall,
-                   estimate=est.as_dict(), steps=s.get("steps"))
-        rows.append(row)
-        print(f"{config:12s} {' '.join(ov):45s} {est.particles:8d} {est.slots:5d} "
-              f"{est.gas_cells:8d} {est.bytes / 1e6:11.0f} {rss / 1e6:11.0f} "
-              f"{est.bytes / rss:7.2f} {wall:6.0f}", flush=True)
-    if a.json:
-        Path(a.json).write_text(json.dumps(rows, indent=1))
+    from mpsjax.config import estimate, load_config
+    if a.rows:
+        rows = json.loads(Path(a.rows).read_text())
+    else:
+        rows = []
+        for config, ov in CASES:
+            if a.only and config != a.only:
+                continue
+            rss, wall, rc, s = measure(config, ov)
+            rows.append(dict(config=config, overrides=ov, rc=rc, peak_rss=rss, wall_s=wall,
+                             steps=s.get("steps"), n=s.get("n_particles")))
+            print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
+        if a.json:
+            Path(a.json).write_text(json.dumps(rows, indent=1))
+    print(f"| config | overrides | particles | slots | gas cells | estimate MB | peak RSS MB "
+          f"| estimate / RSS |\n|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        est = estimate(load_config(ROOT / "configs" / f"{r['config']}.yaml", r["overrides"]))
+        print(f"| {r['config']} | {' '.join(r['overrides'])} | {est.particles} | {est.slots} | "
+              f"{est.gas_cells} | {est.bytes / 1e6:.0f} | {r['peak_rss'] / 1e6:.0f} | "
+              f"{est.bytes / r['peak_rss']:.2f} |")
 
 
 if __name__ == "__main__":

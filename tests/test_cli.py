@@ -25,6 +25,9 @@ def test_run_writes_summary_and_probes(tmp_path):
         assert k in s, k
     assert s["status"] == "completed" and s["scheme"] == "MPS-IL-GM-BK"
     assert s["t_reached"] == pytest.approx(0.02) and s["n_particles"] == 121
+    # the resource estimate made before allocation (mpsjax/resources.py, docs/config.md)
+    assert s["resources"]["particles"] == 121 and s["resources"]["slots"] == 30
+    assert s["resources"]["bytes_per_device"] > s["resources"]["coefficients"]["base"]
     rows = list(csv.DictReader((out / "probes.csv").open()))
     assert {"time", "p_centre", "n_ratio_centre"} <= set(rows[0])
     assert len(rows) == s["steps"]
