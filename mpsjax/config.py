@@ -586,8 +586,8 @@ def _gas_section(cfg, scene) -> None:
     _num(cfg, "gas.cells_per_mm", 0, lo_open=True)
     _num(cfg, "gas.courant", 0, 1, lo_open=True)
     _num(cfg, "gas.viscous_number", 0, 1, lo_open=True)
-    _num(cfg, "gas.max_substeps", 1, integer=True)
-    _num(cfg, "gas.ib_iterations", 1, integer=True)
+    _num(cfg, "gas.max_substeps", 1, 10_000, integer=True)   # scan slots per liquid step
+    _num(cfg, "gas.ib_iterations", 1, 100, integer=True)     # unrolled when the step is traced
     _num(cfg, "gas.sponge_cells", 0, integer=True)
     _num(cfg, "gas.sponge_rate", 0)
     _num(cfg, "gas.reference_pressure")

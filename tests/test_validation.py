@@ -243,8 +243,9 @@ def test_check_prints_the_estimate():
 @pytest.mark.parametrize("config", [p.name for p in CONFIGS])
 def test_scene_size_counts_what_the_builder_builds(config):
     """Scene.size (no particles built) gives the builder's particles, inflow slots, gas cells and
-    velocity scale exactly, also with another r_e (more wall layers)."""
-    for ov in ([], ["particles.re_laplacian=3.1"]):
+    velocity scale exactly; walled scenes also with another r_e (more wall layers)."""
+    walled = "walls" in SCENES[SHIPPED[config[:-5]]["scene"]].effects
+    for ov in ([], ["particles.re_laplacian=3.1"])[: 2 if walled else 1]:
         cfg = load_config(ROOT / "configs" / config, ov)
         scene = SCENES[cfg["scene"]]
         data, size = scene.builder(cfg, scene), scene.size(cfg)
@@ -256,9 +257,11 @@ def test_scene_size_counts_what_the_builder_builds(config):
 
 def test_lattice_neighbours_and_slots():
     assert resources.lattice_neighbours(2, 1.5) == 8 and resources.lattice_neighbours(3, 1.01) == 6
-    assert resources.lattice_neighbours(3, 2.6) == 72      # |j| < 2.6: 1 + 6 + 12 + 8 + 6 + 24 + 24
+    # |j|^2 < 6.76: shells |j|^2 = 1, 2, 3, 4, 5, 6 hold 6, 12, 8, 6, 24, 24 points
+    assert resources.lattice_neighbours(3, 2.6) == 80
     cap, tight, build = resources.neighbour_slots(3, 2.1, 0.5, 1.5)
-    assert cap == math.ceil(1.5 * 72) and tight <= cap and build == 9 ** 3
+    assert cap == 120 and tight == math.ceil(1.5 * resources.lattice_neighbours(3, 2.1))
+    assert build == 9 ** 3
 
 
 def test_memory_limit_falls_back_without_meminfo(monkeypatch):
