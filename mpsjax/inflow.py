@@ -51,7 +51,7 @@ class Nozzle:
         if self.velocity <= 0:
             raise ConfigError(f"geometry.velocity: the jet velocity must be > 0, got {self.velocity!r}")
         if self.width < self.spacing:
-            raise ConfigError(f"geometry.nozzle_width: {self.width} is below the spacing {self.spacing}")
+            raise ConfigError(f"geometry.width: the nozzle opening {self.width} is below the spacing {self.spacing}")
         if len(self.centre) != self.dim - 1:
             raise ConfigError(f"inflow: nozzle centre needs {self.dim - 1} coordinates")
 

@@ -16,8 +16,9 @@ import numpy as np
 from .errors import ConfigError
 
 # -- the memory model (docs/config.md, "Resource estimate"; scripts/resource_calibration.py):
-#    bytes = BASE + s (N (PER_PARTICLE + slots PER_SLOT + build_slots PER_BUILD_SLOT + probes)
-#                      + cells PER_CELL),   s = itemsize / 8, probes: the scene's (SceneSize)
+#    bytes = BASE (+ GAS_BASE with a gas grid)
+#            + s (N (PER_PARTICLE + slots PER_SLOT + build_slots PER_BUILD_SLOT + probes)
+#                 + cells PER_CELL),   s = itemsize / 8, probes: the scene's (SceneSize)
 BASE_BYTES = 850e6     # interpreter, jax, XLA's compiler and the compiled programs (measured:
                        # swirl2d with 121 particles peaks at 857 MB)
 PER_PARTICLE = 2000.0  # state, scene data, snapshots, probe rows: per particle (active or a slot)
@@ -25,7 +26,9 @@ PER_SLOT = 100.0       # per particle and slot of its skin neighbour list (the l
                        # the pair geometry and the step's pair temporaries)
 PER_BUILD_SLOT = 55.0  # per particle and slot of the first, generous build in neighbors.allocate
                        # (3^d cells x a full cell each; its numpy distance check is the peak)
-PER_CELL = 1000.0      # per gas-grid cell (staggered velocity, pressure, the projection's work)
+PER_CELL = 900.0       # per gas-grid cell (staggered velocity, pressure, the projection's work;
+                       # jet3d at 16 and 24 cells/mm: +127 MB for +138752 cells)
+GAS_BASE_BYTES = 250e6  # a run with a gas grid: jax-cfd and the coupled program (jet3d)
 PER_PARTICLE_HELD = 150.0  # per particle of a built, idle member of a sweep (State + SceneData
                            # arrays: measured 105 B in 2D, 137 B in 3D)
 
@@ -60,13 +63,17 @@ class Estimate:
                 "gas": s * self.gas_cells * PER_CELL}
 
     @property
+    def base(self) -> float:
+        return BASE_BYTES + (GAS_BASE_BYTES if self.gas_cells else 0.0)
+
+    @property
     def bytes(self) -> int:
-        return int(BASE_BYTES + sum(self.parts.values()))
+        return int(self.base + sum(self.parts.values()))
 
     def as_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d["bytes_per_device"] = self.bytes
-        d["coefficients"] = {"base": BASE_BYTES, "per_particle": PER_PARTICLE,
+        d["coefficients"] = {"base": self.base, "per_particle": PER_PARTICLE,
                              "per_slot": PER_SLOT, "per_build_slot": PER_BUILD_SLOT,
                              "per_cell": PER_CELL}
         return d
@@ -82,7 +89,7 @@ class Estimate:
 def batch_bytes(est: Estimate, members: int) -> int:
     """Memory of ``members`` copies of a run vmapped on one device (a sweep's batch): one base,
     the rest of ``Estimate.bytes`` per member."""
-    return int(BASE_BYTES + members * (est.bytes - BASE_BYTES))
+    return int(est.base + members * (est.bytes - est.base))
 
 
 def held_bytes(est: Estimate, members: int) -> int:
@@ -95,7 +102,7 @@ def rollout_bytes(est: Estimate, chunk=None) -> int:
     steps (None: sqrt(steps), mpsjax.rollout): a saved carry per chunk plus one chunk's step
     residuals, each counted as one step's working set (``Estimate.bytes`` less the base)."""
     chunk = chunk or max(1, math.isqrt(est.steps))
-    return int(BASE_BYTES + (math.ceil(est.steps / chunk) + chunk) * (est.bytes - BASE_BYTES))
+    return int(est.base + (math.ceil(est.steps / chunk) + chunk) * (est.bytes - est.base))
 
 
 def lattice_neighbours(dim: int, radius: float) -> int:
