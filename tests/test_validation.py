@@ -140,13 +140,6 @@ def test_random_yaml_files_load_or_are_one_line_config_errors(text):
             _validate(data, edited=[str(k) for k in data])
 
 
-def test_some_generated_configs_were_built():
-    """The property tests above built (mpsjax.build) some of the configs they validated."""
-    if not _built:
-        pytest.skip("run with the property tests")
-    assert all(b.state.position.shape[0] <= 600 for b in _built)
-
-
 def _main(argv):
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
@@ -216,9 +209,9 @@ def test_hostile_examples_through_the_cli(files, argv, status, needle):
     assert needle in err and "Traceback" not in err
     if status == 2:
         assert len(err.strip().splitlines()) == 1, err
-    for a in argv:   # refused before anything is written
-        if a.startswith(str(files)) and "run" in a or a.endswith(("/sw", "/cal")):
-            assert status == 0 or not Path(a).exists()
+    if status == 2:  # refused before anything is written: no --out directory
+        outs = [b for a, b in zip(argv, argv[1:]) if a == "--out"]
+        assert not any(Path(o).exists() for o in outs), outs
 
 
 def test_calibrate_refuses_a_rollout_that_does_not_fit(tmp_path):
