@@ -379,9 +379,9 @@ def validate(cfg: dict) -> None:
     _num(cfg, "particles.spacing", 0, lo_open=True, allow_none=True)
     _num(cfg, "particles.re_number_density", 1.0, 6.0, lo_open=True)
     _num(cfg, "particles.re_laplacian", 1.0, 6.0, lo_open=True)
-    _num(cfg, "fluid.density", 0, lo_open=True)
-    _num(cfg, "fluid.viscosity", 0)
-    _num(cfg, "fluid.surface_tension", 0)
+    _num(cfg, "fluid.density", 0, 1e5, lo_open=True)      # kg/m3 (the scales multiply it)
+    _num(cfg, "fluid.viscosity", 0, 1e3)                   # m2/s
+    _num(cfg, "fluid.surface_tension", 0, 1e3)             # N/m
     _num(cfg, "time.t_end", 0, lo_open=True, allow_none=True)
     _num(cfg, "time.courant", 0, 1, lo_open=True, hi_open=True)
     _num(cfg, "time.dt_max", 0, lo_open=True, allow_none=True)
@@ -442,8 +442,9 @@ def _validate_rest(cfg: dict) -> None:
         if not isinstance(g, list) or not all(isinstance(c, (int, float)) and not isinstance(c, bool)
                                               for c in g):
             raise ConfigError(f"gravity: expected a list of numbers, got {g!r}")
-        if not all(math.isfinite(c) for c in map(float, g)):
-            raise ConfigError(f"gravity: every component must be a finite number, got {g!r}")
+        if not all(math.isfinite(c) and abs(c) <= 1e6 for c in map(float, g)):
+            raise ConfigError(f"gravity: every component must be a finite number of at most 1e6 "
+                              f"m/s2 in size, got {g!r}")
     _tool_sections(cfg)
     scene = SCENES[cfg["scene"]]
     _gas_section(cfg, scene)
@@ -581,8 +582,8 @@ def _gas_section(cfg, scene) -> None:
                                   f"(geometry.{old} is the old name of gas.{new})")
             gas[new] = v
             warnings.warn(f"geometry.{old} is deprecated: use gas.{new}", FutureWarning, stacklevel=3)
-    _num(cfg, "gas.density", 0, lo_open=True)
-    _num(cfg, "gas.viscosity", 0)
+    _num(cfg, "gas.density", 0, 1e5, lo_open=True)
+    _num(cfg, "gas.viscosity", 0, 1e3)
     _num(cfg, "gas.cells_per_mm", 0, lo_open=True)
     _num(cfg, "gas.courant", 0, 1, lo_open=True)
     _num(cfg, "gas.viscous_number", 0, 1, lo_open=True)

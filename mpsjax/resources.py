@@ -67,8 +67,10 @@ class Estimate:
         return BASE_BYTES + (GAS_BASE_BYTES if self.gas_cells else 0.0)
 
     @property
-    def bytes(self) -> int:
-        return int(self.base + sum(self.parts.values()))
+    def bytes(self):
+        """The memory model's bytes per device (an int; inf beyond float range)."""
+        total = self.base + sum(self.parts.values())
+        return int(total) if math.isfinite(total) else total
 
     def as_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -86,23 +88,23 @@ class Estimate:
                 f"~{self.steps} steps, {self.snapshots} snapshot files")
 
 
-def batch_bytes(est: Estimate, members: int) -> int:
+def batch_bytes(est: Estimate, members: int) -> float:
     """Memory of ``members`` copies of a run vmapped on one device (a sweep's batch): one base,
     the rest of ``Estimate.bytes`` per member."""
-    return int(est.base + members * (est.bytes - est.base))
+    return est.base + members * (est.bytes - est.base)
 
 
-def held_bytes(est: Estimate, members: int) -> int:
+def held_bytes(est: Estimate, members: int) -> float:
     """Memory of ``members`` built runs waiting on the host (a sweep builds every member first)."""
-    return int(members * est.particles * PER_PARTICLE_HELD * est.itemsize / 8)
+    return members * est.particles * PER_PARTICLE_HELD * est.itemsize / 8
 
 
-def rollout_bytes(est: Estimate, chunk=None) -> int:
+def rollout_bytes(est: Estimate, chunk=None) -> float:
     """Memory of a differentiable rollout over est.steps steps in remat chunks of ``chunk``
     steps (None: sqrt(steps), mpsjax.rollout): a saved carry per chunk plus one chunk's step
     residuals, each counted as one step's working set (``Estimate.bytes`` less the base)."""
     chunk = chunk or max(1, math.isqrt(est.steps))
-    return int(est.base + (math.ceil(est.steps / chunk) + chunk) * (est.bytes - est.base))
+    return est.base + (math.ceil(est.steps / chunk) + chunk) * (est.bytes - est.base)
 
 
 def lattice_neighbours(dim: int, radius: float) -> int:

@@ -55,6 +55,14 @@ class SceneData:
         return None if self.extra is None else self.extra.active
 
 
+# geometry keys that are speeds or rates (any sign), not lengths
+VELOCITIES = ("omega", "strain_rate", "velocity")
+# |omega| [1/s], |strain_rate| [1/s], |velocity| [m/s] at most this (the scales square them)
+MAX_RATE = 1e6
+# a geometry length may span at most this many particle spacings (Scene.size counts per axis)
+MAX_SPACINGS = 1e6
+
+
 @dataclasses.dataclass(frozen=True)
 class SceneSize:
     particles: int                  # every slot the builder allocates
@@ -90,8 +98,14 @@ class Scene:
                 raise ConfigError(f"geometry.{k}: expected a number, got {v!r}")
             if not math.isfinite(v):
                 raise ConfigError(f"geometry.{k}: must be finite, got {v!r}")
-            if v <= 0 and k not in ("omega", "strain_rate", "velocity"):
+            if v <= 0 and k not in VELOCITIES:
                 raise ConfigError(f"geometry.{k}: must be > 0, got {v!r}")
+            if k in VELOCITIES and abs(v) > MAX_RATE:
+                raise ConfigError(f"geometry.{k}: |{v!r}| is above {MAX_RATE:g}")
+            s = self.setting(cfg, "particles.spacing")
+            if k not in VELOCITIES and s is not None and v / s > MAX_SPACINGS:
+                raise ConfigError(f"geometry.{k}: {v!r} is {v / s:.3g} particle spacings (at most "
+                                  f"{MAX_SPACINGS:g})")
         g = cfg["gravity"]
         if g is not None and len(g) != self.dim:
             raise ConfigError(f"gravity: scene {self.name} is {self.dim}D, got {len(g)} components")

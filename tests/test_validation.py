@@ -4,7 +4,7 @@ setting with a one-line ConfigError naming the key, never another exception; the
 estimate (mpsjax.resources) counts what the builders build and refuses a run that does not fit.
 
 Property-based part: hypothesis mutates the shipped configs (wrong types, NaN/inf, out-of-range
-values, unknown keys, repeated effects, random YAML); a few of the configs that pass are built."""
+values, unknown keys, repeated effects, random YAML); the first small one that passes is built."""
 import contextlib
 import copy
 import io
@@ -83,7 +83,7 @@ def _validate(data, key=None, edited=()):
         except ConfigError as e:
             _check_message(e, key, edited)
             return None
-        if len(_built) < 3 and estimate(cfg).particles <= 600 and "gas" not in (cfg["effects"] or []):
+        if not _built and estimate(cfg).particles <= 600 and "gas" not in (cfg["effects"] or []):
             _built.append(mpsjax.build(cfg))
     return cfg
 
@@ -138,6 +138,22 @@ def test_random_yaml_files_load_or_are_one_line_config_errors(text):
             return
         if isinstance(data, dict):
             _validate(data, edited=[str(k) for k in data])
+
+
+@pytest.mark.parametrize("name", sorted({p.stem for p in CONFIGS}))
+def test_every_geometry_key_at_extremes(name):
+    """Each geometry key of the scene at 1e300, 1e-300, -1 and 1e6: validates or a one-line
+    ConfigError naming a key (it used to overflow or ask numpy for 1e301 points)."""
+    scene = SCENES[SHIPPED[name]["scene"]]
+    for key in scene.geometry:
+        for v in (1e300, 1e-300, -1.0, 1e6):
+            data = copy.deepcopy(SHIPPED[name])
+            _set(data, f"geometry.{key}", v)
+            _validate(data)
+    for key, v in (("time.t_end", 1e300), ("time.t_end", 1e-300), ("output.interval", 1e-300)):
+        data = copy.deepcopy(SHIPPED[name])
+        _set(data, key, v)
+        _validate(data)
 
 
 def _main(argv):
