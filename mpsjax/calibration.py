@@ -32,6 +32,7 @@ import json
 import math
 import sys
 import time
+import warnings
 from pathlib import Path
 from typing import Dict
 
@@ -43,10 +44,12 @@ import yaml
 from . import distributed
 from . import neighbors
 from . import references
+from . import resources
 from . import rollout as ro
 from .api import build, simulate
 from .io import atomic_write_text as _atomic, save_figure
-from .config import DEFAULTS, ConfigError, apply_set, load_config, validate
+from .config import DEFAULTS, ConfigError, apply_set, estimate, load_config, validate
+from .errors import SizeWarning
 from .scenes import SCENES
 
 # setting key -> entry of Built.params
@@ -60,7 +63,6 @@ PARAMS = {
 # geometry settings that every initial velocity of their scenes is proportional to
 # (scenes.build_patch: u = omega (y, -x) or the extrusion speed; build_drop: u = A (x, -y))
 VELOCITY_AMPLITUDES = ("omega", "strain_rate", "velocity")
-OPTIMIZERS = ("adam",)
 
 
 def parameter_keys():
@@ -235,10 +237,26 @@ class Problem:
         return float(np.max(np.asarray(rows["u_max"]) * np.asarray(self.dts)) / self.built.model.spacing)
 
 
+def check_size(cfg):
+    """Before anything is built: the rollout's memory (``resources.rollout_bytes``) against the
+    limit (ConfigError naming calibration.chunk), a SizeWarning for a very long fit."""
+    distributed.one_run_per_device(cfg, "mpsjax calibrate", "the rollout runs on one device")
+    est = estimate(cfg)
+    cal = cfg["calibration"]
+    resources.check_memory(resources.rollout_bytes(est, cal["chunk"]),
+                           cfg["limits"]["max_memory_gb"],
+                           f"the rollout of ~{est.steps} steps of {est.particles} particles",
+                           "calibration.chunk")
+    work = (cal["iterations"] + 2) * est.steps
+    if work > resources.WARN_STEPS or work * est.particles > resources.WARN_PARTICLE_STEPS:
+        warnings.warn(f"calibration.iterations: a long fit: {cal['iterations']} iterations x "
+                      f"~{est.steps} steps of {est.particles} particles", SizeWarning, stacklevel=2)
+
+
 def make_problem(cfg) -> Problem:
     """Build the calibration problem of a resolved config (runs the schedule's forward run and,
     for reference 'run', the twin run)."""
-    _check_section(cfg)
+    check_size(cfg)
     b = build(cfg)
     probe = cfg["calibration"]["probe"]
     if probe not in b.probes:
@@ -337,24 +355,6 @@ class Bound:
         return v / self.scale
 
 
-def _check_section(cfg):
-    distributed.one_run_per_device(cfg, "mpsjax calibrate", "the rollout runs on one device")
-    cal = cfg["calibration"]
-    if cal["optimizer"] not in OPTIMIZERS:
-        raise ConfigError(f"calibration.optimizer: must be one of {', '.join(OPTIMIZERS)}, "
-                          f"got {cal['optimizer']!r}")
-    for key, lo, integer in (("learning_rate", 0, False), ("iterations", 0, True)):
-        v = cal[key]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= lo or \
-                (integer and int(v) != v) or (key == "learning_rate" and v == 0):
-            raise ConfigError(f"calibration.{key}: expected a {'non-negative integer' if integer else 'positive number'}, got {v!r}")
-    c = cal["chunk"]
-    if c is not None and (isinstance(c, bool) or not isinstance(c, int) or c < 1):
-        raise ConfigError(f"calibration.chunk: expected a positive integer or null, got {c!r}")
-    if not isinstance(cal["probe"], str):
-        raise ConfigError(f"calibration.probe: expected a probe name, got {cal['probe']!r}")
-
-
 def parse_parameters(cfg, built=None):
     """{key: (initial, Bound)} from calibration.parameters."""
     spec = cfg["calibration"]["parameters"]
@@ -416,6 +416,7 @@ def calibrate(cfg, out_dir, fresh=False, log=None) -> dict:
     ``log(line)`` is called once per iteration."""
     import orbax.checkpoint as ocp
 
+    check_size(cfg)                       # before the output directory is made
     out = Path(out_dir).absolute()
     out.mkdir(parents=True, exist_ok=True)
     ckpt_dir = out / "checkpoints"
@@ -578,7 +579,6 @@ def add_arguments(parser):
 
 def cli_main(args) -> int:
     cfg = load_config(args.config, args.set)
-    _check_section(cfg)
     parse_parameters(cfg)
     log = None if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
     try:
