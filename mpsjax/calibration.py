@@ -268,7 +268,8 @@ def make_problem(cfg) -> Problem:
     m = b.model
     nb = neighbors.allocate(b.state.position, b.state.active, m.r_search,
                             cfg["neighbors"]["skin"] * m.spacing,
-                            cfg["neighbors"]["capacity_factor"], backend=cfg["neighbors"]["backend"])
+                            cfg["neighbors"]["capacity_factor"], backend=cfg["neighbors"]["backend"],
+                            period=m.period)
     return Problem(cfg=cfg, built=b, base=base, dts=dts,
                    weights=jnp.asarray(inside, dtype),
                    target=jnp.asarray(np.interp(times, t_ref, q_ref), dtype), scale=scale,

@@ -333,7 +333,8 @@ def regrow(r_search, capacity_factor):
             nb = neighbors.grow(new.nbrs, s.position, s.active, tight=not bool(new.nbrs.overflow))
         else:
             nb = neighbors.allocate(s.position, s.active, r_search, 1.5 * old.nbrs.skin,
-                                    capacity_factor, backend=old.nbrs.backend)
+                                    capacity_factor, backend=old.nbrs.backend,
+                                    period=old.nbrs.period)
         return dataclasses.replace(old, nbrs=nb)
     return f
 
@@ -443,7 +444,7 @@ def simulate(system: System, rule: Callable, params, state: State, limits: Limit
         skin = 0.5 * model.spacing if skin is None else skin
         state, aux = system.initial(state)
         nbrs = neighbors.allocate(state.position, state.active, model.r_search, skin, factor,
-                                  backend=backend)
+                                  backend=backend, period=model.period)
         run = RunState(init_carry(state, nbrs, aux), [], 0)
     else:
         run = dataclasses.replace(resume, rows=list(resume.rows))

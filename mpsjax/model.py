@@ -44,6 +44,7 @@ class Model:
     switch_width: float = 0.0       # GC det and ECS gamma switches blended (relative width)
     ac_switch_width: float = 0.0    # eq. 18's distance switch blended over this many l0
     shifting_max: float = 0.2       # |dr| < shifting_max l0 (effect 'shifting')
+    period: tuple = ()              # per axis a periodic box length or 0; () none (neighbors)
 
     @property
     def kernel(self) -> kernels.Kernel:

@@ -17,6 +17,12 @@ Backend ``jax_md``: jax-md's dense cell list (``jax_md.partition.neighbor_list``
 around the particles at allocation (with room to spread); a particle leaving the box counts as
 an overflow, so the integrator re-allocates a larger box.  It needs every slot active, and costs
 the ~8 s ``import jax_md``; measured against ``hash`` in docs/dependencies.md.
+
+Periodic axes (``period``, per axis a box length L or 0): positions are never wrapped; every pair
+displacement is the minimum image (``displacement``), the cells along a periodic axis are
+L/floor(L/cutoff) wide and their index is taken modulo floor(L/cutoff) (>= 3, so no pair is found
+twice), and only the fixed frame of ``_frames`` is used (a rotation or stretch does not map the
+periodic images onto each other).
 """
 from __future__ import annotations
 
@@ -51,10 +57,42 @@ class NeighborList:
     box_size: tuple = dataclasses.field(metadata=dict(static=True))       # jax_md backend only
     factor: float = dataclasses.field(metadata=dict(static=True))         # capacity multiplier
     backend: str = dataclasses.field(metadata=dict(static=True))
+    period: tuple = dataclasses.field(default=(), metadata=dict(static=True))  # () or per axis L/0
 
 
-def _cells(position, cell_size):
-    return jnp.floor(position / cell_size).astype(jnp.int32)
+def displacement(xj, xi, period=()):
+    """r_ij = x_j - x_i, along each periodic axis (period[a] = L > 0) its minimum image
+    x - L round(x / L) (Allen & Tildesley 1987, sec. 1.5.3); ``period`` () or 0: free axes."""
+    d = xj - xi
+    if not any(period):
+        return d
+    return jnp.stack([_image(d[..., a], L) for a, L in enumerate(period)], axis=-1)
+
+
+def _image(da, L):
+    """The minimum image of a coordinate difference along an axis of period L (0: none)."""
+    return da - L * jnp.round(da / L) if L else da
+
+
+def _periodic_cells(period, cutoff):
+    """Cells per periodic axis, floor(L/cutoff) (0 for a free axis)."""
+    return tuple(int(math.floor(L / cutoff + 1e-9)) if L else 0 for L in period)
+
+
+def _wrap(cells, ncell):
+    """Cell coordinates taken modulo the cell count of each periodic axis."""
+    if not any(ncell):
+        return cells
+    return jnp.stack([cells[..., a] % m if m else cells[..., a] for a, m in enumerate(ncell)], -1)
+
+
+def _cells(position, cell_size, period=()):
+    """Integer cell coordinates; along a periodic axis cells of side L/floor(L/cell_size)."""
+    if not any(period):
+        return jnp.floor(position / cell_size).astype(jnp.int32)
+    ncell = _periodic_cells(period, cell_size)
+    side = jnp.asarray([L / m if m else cell_size for L, m in zip(period, ncell)], position.dtype)
+    return _wrap(jnp.floor(position / side).astype(jnp.int32), ncell)
 
 
 def _mix(h):
@@ -91,10 +129,10 @@ def _cell_key(cells):
     return k
 
 
-def _grid(position, active, cutoff, table_size):
+def _grid(position, active, cutoff, table_size, period=()):
     """Particles sorted into hashed cells of side ``cutoff``: (cells, order, start, count) with
     bucket b holding ``order[start[b] : start[b] + count[b]]`` (inactive slots in none)."""
-    cells = _cells(position, cutoff)
+    cells = _cells(position, cutoff, period)
     h = jnp.where(active, _hash(cells, table_size), table_size)  # inactive -> sentinel bucket
     order = jnp.argsort(h)
     sorted_h = h[order]
@@ -104,7 +142,7 @@ def _grid(position, active, cutoff, table_size):
     return cells, order, start, count
 
 
-def _near(grid, active, query, bucket_capacity, table_size):
+def _near(grid, active, query, bucket_capacity, table_size, ncell=()):
     """Candidates (M, 3^d, B) of the particles ``query`` (M,; ``None``: every particle) from
     the 3^d grid cells around each, and the mask of the real ones: a hash collision's
     candidates are removed by comparing cell coordinates, self and inactive slots are excluded.
@@ -117,7 +155,7 @@ def _near(grid, active, query, bucket_capacity, table_size):
     else:
         qcells, qactive = cells[query], active[query]
     offsets = jnp.asarray(list(itertools.product((-1, 0, 1), repeat=d)), jnp.int32)  # (3^d, d)
-    ncell = qcells[:, None, :] + offsets[None, :, :]                                  # (M, 3^d, d)
+    ncell = _wrap(qcells[:, None, :] + offsets[None, :, :], ncell)                     # (M, 3^d, d)
     hb = _hash(ncell, table_size)                                                     # (M, 3^d)
     slot = jnp.arange(bucket_capacity, dtype=jnp.int32)
     pos_in_sorted = start[hb][..., None] + slot                                       # (M, 3^d, B)
@@ -128,21 +166,23 @@ def _near(grid, active, query, bucket_capacity, table_size):
     return cand, real & active[cand]
 
 
-def _dist2(x, j, xi):
-    """|x_j - xi|^2 for an index array j and points xi (..., d) broadcastable against it, one
-    component at a time (fast scalar gathers; the same rounding wherever it is used)."""
+def _dist2(x, j, xi, period=()):
+    """|x_j - xi|^2 (minimum image along periodic axes) for an index array j and points xi
+    (..., d) broadcastable against it, one component at a time (fast scalar gathers; the same
+    rounding wherever it is used)."""
     d2 = 0.0
     for a in range(x.shape[1]):
-        d2 = d2 + (x[:, a][j] - xi[..., a]) ** 2
+        d2 = d2 + _image(x[:, a][j] - xi[..., a], period[a] if period else 0.0) ** 2
     return d2
 
 
-def _build_hash(position, active, cutoff, capacity, bucket_capacity, table_size):
+def _build_hash(position, active, cutoff, capacity, bucket_capacity, table_size, period=()):
     """Cell-list build over a hashed infinite grid; returns (idx, max_count, max_bucket)."""
     n = position.shape[0]
-    grid = _grid(position, active, cutoff, table_size)
-    cand, real = _near(grid, active, None, bucket_capacity, table_size)
-    ok = real & (_dist2(position, cand, position[:, None, None, :]) < cutoff * cutoff)
+    grid = _grid(position, active, cutoff, table_size, period)
+    cand, real = _near(grid, active, None, bucket_capacity, table_size,
+                       _periodic_cells(period, cutoff))
+    ok = real & (_dist2(position, cand, position[:, None, None, :], period) < cutoff * cutoff)
     rank = _inclusive_rank(ok).reshape(n, -1) - 1
     ok = ok.reshape(n, -1)
     cand = cand.reshape(n, -1)
@@ -154,7 +194,7 @@ def _build_hash(position, active, cutoff, capacity, bucket_capacity, table_size)
     return idx, jnp.max(counts).astype(jnp.int32), jnp.max(grid[3]).astype(jnp.int32)
 
 
-_build_hash_jit = jax.jit(_build_hash, static_argnums=(2, 3, 4, 5))
+_build_hash_jit = jax.jit(_build_hash, static_argnums=(2, 3, 4, 5, 6))
 
 
 def _rebuild(nbrs: NeighborList, position, active) -> NeighborList:
@@ -169,7 +209,7 @@ def _rebuild(nbrs: NeighborList, position, active) -> NeighborList:
         overflow = md.did_buffer_overflow.astype(bool) | ~inside
     else:
         idx, mc, mb = _build_hash(position, active, nbrs.cutoff, nbrs.capacity,
-                                  nbrs.bucket_capacity, nbrs.table_size)
+                                  nbrs.bucket_capacity, nbrs.table_size, nbrs.period)
         overflow = (mc > nbrs.capacity) | (mb > nbrs.bucket_capacity)
     return dataclasses.replace(
         nbrs, idx=idx, md=md, reference=position, overflow=nbrs.overflow | overflow,
@@ -228,6 +268,8 @@ def _frames(nbrs: NeighborList, x, active, velocity=None, dt=0.0):
     # (name, F, c, sigma_min(F)): x ~ x0 F^T + c
     frames = [("fixed", eye, zero, 1.0), ("rigid", rot, c1 - rot @ c0, 1.0),
               ("affine", lin, c1 - lin @ c0, jnp.linalg.svd(lin, compute_uv=False)[-1])]
+    if any(nbrs.period):   # periodic images: only F = I maps them onto each other
+        frames = frames[:1]
     if velocity is not None:
         u = velocity
         vc, uc = _centred(u, w)
@@ -302,17 +344,19 @@ def _check(nbrs: NeighborList, position, active, velocity=None, dt=0.0):
 
     def search():
         q = jnp.nonzero(best_mask, size=m_cap, fill_value=0)[0]
-        grid = _grid(0.5 * (x + x_hat), active, nbrs.cutoff, nbrs.table_size)
-        cand, real = _near(grid, active, q, nbrs.bucket_capacity, nbrs.table_size)
+        per = nbrs.period
+        grid = _grid(0.5 * (x + x_hat), active, nbrs.cutoff, nbrs.table_size, per)
+        cand, real = _near(grid, active, q, nbrs.bucket_capacity, nbrs.table_size,
+                           _periodic_cells(per, nbrs.cutoff))
         rows = nbrs.idx[q]
         j = jnp.minimum(rows, n - 1)
 
         def near(j, sh):  # close now or after the move; j (M, ...) with sh its broadcast shape
-            close = _dist2(x, j, x[q].reshape(sh)) < r_s * r_s
+            close = _dist2(x, j, x[q].reshape(sh), per) < r_s * r_s
             if not moving:
                 return close
             r_move = r_s + 0.25 * dt * jnp.sqrt(_dist2(u, j, u[q].reshape(sh)))
-            return close | (_dist2(x_hat, j, x_hat[q].reshape(sh)) < r_move * r_move)
+            return close | (_dist2(x_hat, j, x_hat[q].reshape(sh), per) < r_move * r_move)
 
         d = x.shape[1]
         found = jnp.sum(real & near(cand, (m_cap, 1, 1, d)), axis=(1, 2))
@@ -340,12 +384,22 @@ def still_valid(nbrs: NeighborList, position, active):
 
 
 def allocate(position, active, r_search, skin, capacity_factor=1.5, backend="hash",
-             min_capacity=None) -> NeighborList:
+             min_capacity=None, period=()) -> NeighborList:
     """Measure the counts at ``position`` and allocate a list with spare capacity (outside jit).
 
-    ``min_capacity`` (capacity, bucket_capacity) lets a re-allocation after an overflow grow."""
+    ``min_capacity`` (capacity, bucket_capacity) lets a re-allocation after an overflow grow;
+    ``period`` (per axis a box length, 0 for a free axis; () none) makes axes periodic."""
     if backend not in ("hash", "jax_md"):
         raise ValueError(f"neighbors.backend: unknown backend {backend!r} (hash | jax_md)")
+    period = tuple(float(L) for L in period) if any(period) else ()
+    if period and backend == "jax_md":
+        raise ValueError("neighbors.backend: jax_md does not support periodic axes (use 'hash')")
+    if period and (len(period) != np.shape(position)[1]
+                   or min(_periodic_cells(period, r_search + skin)[a]
+                          for a in range(len(period)) if period[a]) < 3):
+        raise ValueError(f"neighbors: periodic box {period} needs one length per axis and at "
+                         f"least 3 cells of r_search + skin = {r_search + skin:.4g} along each "
+                         "periodic axis")
     if backend == "jax_md":
         return _allocate_jax_md(position, active, r_search, skin, capacity_factor, min_capacity)
     position = jnp.asarray(position)
@@ -355,11 +409,12 @@ def allocate(position, active, r_search, skin, capacity_factor=1.5, backend="has
     n_active = max(int(np.sum(np.asarray(active))), 1)
     table = 1 << max(4, math.ceil(math.log2(8 * n_active)))
     # exact measurement with generous capacities, then spare room on top
-    hashes = np.asarray(_hash(_cells(position, cutoff), table))[np.asarray(active)]
+    hashes = np.asarray(_hash(_cells(position, cutoff, period), table))[np.asarray(active)]
     probe_b = int(np.max(np.bincount(hashes, minlength=1)))
-    idx, mc, mb = _build_hash_jit(position, active, cutoff, max(1, 3 ** d * probe_b), probe_b, table)
+    idx, mc, mb = _build_hash_jit(position, active, cutoff, max(1, 3 ** d * probe_b), probe_b,
+                                  table, period)
     mc, mb = int(mc), int(mb)
-    mt = _tight_count(idx, position, r_search)  # for the per-step compacted lists
+    mt = _tight_count(idx, position, r_search, period)  # for the per-step compacted lists
     cap = max(4, math.ceil(mc * capacity_factor))
     bcap = max(4, math.ceil(mb * capacity_factor))
     tcap = max(4, math.ceil(mt * capacity_factor))
@@ -371,17 +426,19 @@ def allocate(position, active, r_search, skin, capacity_factor=1.5, backend="has
         rebuilds=jnp.asarray(0, jnp.int32), max_count=jnp.asarray(0, jnp.int32),
         max_bucket=jnp.asarray(0, jnp.int32), cutoff=cutoff, skin=float(skin), capacity=cap,
         bucket_capacity=bcap, table_size=table, tight_capacity=min(tcap, cap), backend=backend,
-        origin=jnp.zeros(d, position.dtype), md=None, box_size=(), factor=capacity_factor)
+        origin=jnp.zeros(d, position.dtype), md=None, box_size=(), factor=capacity_factor,
+        period=period)
     return jax.jit(_rebuild)(nbrs, position, active)
 
 
-def _tight_count(idx, position, r_search):
+def _tight_count(idx, position, r_search, period=()):
     """Largest number of neighbours within r_search (no skin) in a built list."""
     n = position.shape[0]
     jj = np.asarray(idx)
     valid = jj < n
     pos = np.asarray(position)
-    dist = np.linalg.norm(pos[np.where(valid, jj, 0)] - pos[:, None, :], axis=-1)
+    rij = displacement(jnp.asarray(pos[np.where(valid, jj, 0)]), jnp.asarray(pos[:, None, :]), period)
+    dist = np.linalg.norm(np.asarray(rij), axis=-1)
     return int(np.max(np.sum(valid & (dist < r_search), axis=1), initial=0))
 
 
@@ -434,7 +491,7 @@ def grow(nbrs: NeighborList, position, active, factor=1.5, tight=None) -> Neighb
     if tight is None or not (over_c or over_b or tight):
         over_c = over_b = tight = True
     return allocate(position, active, nbrs.cutoff - nbrs.skin, nbrs.skin, backend=nbrs.backend,
-                    min_capacity=(math.ceil(max(seen_c, nbrs.capacity) * factor) if over_c
+                    period=nbrs.period, min_capacity=(math.ceil(max(seen_c, nbrs.capacity) * factor) if over_c
                                   else nbrs.capacity,
                                   math.ceil(max(seen_b, nbrs.bucket_capacity) * factor) if over_b
                                   else nbrs.bucket_capacity,

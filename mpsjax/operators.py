@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .kernels import Kernel
+from .neighbors import displacement
 from .surface import smoothstep
 
 
@@ -35,13 +36,14 @@ def take(values, idx):
     return jnp.stack([values[:, a][idx] for a in range(values.shape[1])], axis=-1)
 
 
-def pairs(position, idx, active, far) -> Pairs:
-    """Pair geometry for neighbour indices ``idx``; ``far`` is any length beyond every radius."""
+def pairs(position, idx, active, far, period=()) -> Pairs:
+    """Pair geometry for neighbour indices ``idx``; ``far`` is any length beyond every radius;
+    ``period`` (per axis L or 0): r_ij is the minimum image along the periodic axes."""
     n = position.shape[0]
     valid = idx < n
     jj = jnp.where(valid, idx, 0)
     valid = valid & active[jj] & active[:, None]
-    rij = take(position, jj) - position[:, None, :]
+    rij = displacement(take(position, jj), position[:, None, :], period)
     r2 = jnp.sum(rij * rij, axis=-1)
     # sqrt of a tiny floor: finite value and derivative for coincident particles
     r = jnp.sqrt(jnp.maximum(r2, jnp.finfo(position.dtype).tiny))
@@ -50,7 +52,7 @@ def pairs(position, idx, active, far) -> Pairs:
     return Pairs(j=jj, rij=rij, r=r, valid=valid)
 
 
-def compact(position, idx, active, radius, capacity, far):
+def compact(position, idx, active, radius, capacity, far, period=()):
     """Pairs of the neighbours closer than ``radius``, packed into ``capacity`` slots per particle.
 
     The skin list ``idx`` is built for r_search + skin; the step's operators (above all the CG
@@ -59,7 +61,7 @@ def compact(position, idx, active, radius, capacity, far):
     geometry instead made XLA recompute it inside every gather: 3x slower on CPU).  Returns
     (pairs, overflow): overflow is True if some particle has more than ``capacity`` such
     neighbours (the step must then be discarded)."""
-    p = pairs(position, idx, active, far)
+    p = pairs(position, idx, active, far, period)
     n = p.j.shape[0]
     keep = p.valid & (p.r < radius)
     rank = jnp.cumsum(keep, axis=1, dtype=jnp.int32) - 1
@@ -68,7 +70,7 @@ def compact(position, idx, active, radius, capacity, far):
     tight = jnp.full((n * capacity,), n, jnp.int32).at[lin.reshape(-1)].set(
         jnp.where(keep, idx, n).reshape(-1).astype(jnp.int32), mode="drop",
         unique_indices=True).reshape(n, capacity)
-    return pairs(position, tight, active, far), jnp.max(counts) > capacity
+    return pairs(position, tight, active, far, period), jnp.max(counts) > capacity
 
 
 def gather(values, p: Pairs):

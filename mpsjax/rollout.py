@@ -42,7 +42,7 @@ def approach_diagnostics(model: Model):
     i.e. where eqs. 17-18 act."""
     def f(s, nbrs):
         x = jax.lax.stop_gradient(s.position)
-        p0 = op.pairs(x, nbrs.idx, s.active, model.far)
+        p0 = op.pairs(x, nbrs.idx, s.active, model.far, model.period)
         fluid = s.active & (s.kind == FLUID)
         ff = p0.valid & fluid[:, None] & fluid[p0.j]
         uij = op.gather(s.velocity, p0) - s.velocity[:, None, :]

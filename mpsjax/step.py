@@ -104,7 +104,8 @@ def make_step(model: Model):
         # 1. explicit part
         over0, p0 = jnp.asarray(False), None
         if needs_p0:
-            p0, over0 = op.compact(x, idx, state.active, model.r_search, cap, model.far)
+            p0, over0 = op.compact(x, idx, state.active, model.r_search, cap, model.far,
+                                     model.period)
         u_star = u
         if effect_fns:
             acc = sum(f(model, params, state, p0, dt) for f in effect_fns)
@@ -112,7 +113,8 @@ def make_step(model: Model):
         x_star = jnp.where(fluid[:, None], x + dt * u_star, x)
 
         # 2. pressure Poisson equation at r*, free surface by mpsjax.surface
-        p1, over1 = op.compact(x_star, idx, state.active, model.r_search, cap, model.far)
+        p1, over1 = op.compact(x_star, idx, state.active, model.r_search, cap, model.far,
+                                 model.period)
         pm = p1.valid & carries_p[:, None] & carries_p[p1.j]
         n_star = op.number_density(p1, kernel, model.re_n)
         margin = fs.margin(model, p1, n_star, p1.valid)

@@ -111,7 +111,7 @@ def _lists(states, model, skin, factor, min_caps=None):
     """One neighbour list per member with common (static) capacities."""
     def alloc(s, mc):
         return neighbors.allocate(s.position, s.active, model.r_search, skin, factor,
-                                  min_capacity=mc)
+                                  min_capacity=mc, period=model.period)
     def alloc_all(mc):  # members starting from the same particles share one allocation
         done = {}
         for s in states:

@@ -5,6 +5,7 @@ import pytest
 
 from conftest import lattice
 from mpsjax import neighbors
+from mpsjax import operators as op
 
 
 def _brute(x, act, cutoff):
@@ -191,3 +192,55 @@ def test_affine_stretch_keeps_the_list_valid_while_sigma_min_allows(rng):
     z = x @ np.diag([2.0, 1 / 2.0]).T                      # rows 4 apart (0.4) now 0.2 apart
     assert _missing(nb, z) and not bool(neighbors.still_valid(nb, z, act))
     assert int(neighbors.update(nb, jnp.asarray(z), act).rebuilds) == int(nb.rebuilds) + 1
+
+
+def _brute_periodic(x, act, cutoff, period):
+    """Brute-force pairs closer than ``cutoff`` by the minimum image along the periodic axes."""
+    dx = x[:, None] - x[None]
+    per = np.asarray(period)
+    dx = np.where(per > 0, dx - per * np.round(dx / np.where(per > 0, per, 1.0)), dx)
+    m = (np.linalg.norm(dx, axis=-1) < cutoff) & act[:, None] & act[None]
+    np.fill_diagonal(m, False)
+    return m
+
+
+def test_periodic_axis_matches_brute_force_minimum_image(rng):
+    """A box periodic along z (positions not wrapped: some beyond either end): the list equals
+    the brute-force minimum-image search with no duplicates, pair vectors are the minimum image,
+    and after particles drift across the ends the validity check agrees with brute force."""
+    lz = 0.8
+    x = lattice(8, 3, 0.1) + rng.normal(scale=0.02, size=(512, 3))
+    x[:, 2] += lz * rng.integers(-2, 3, size=512)          # unwrapped images of the same box
+    act = rng.random(512) > 0.1
+    period = (0.0, 0.0, lz)
+    nb = neighbors.allocate(x, act, 0.21, 0.05, period=period)
+    assert not bool(nb.overflow) and nb.period == period
+    idx = np.asarray(nb.idx)
+    m = _brute_periodic(x, act, nb.cutoff, period)
+    for i in range(len(x)):
+        got = idx[i][idx[i] < len(x)]
+        assert len(got) == len(set(got)) and set(got) == set(np.nonzero(m[i])[0]), i
+    pr = op.pairs(jnp.asarray(x), nb.idx, jnp.asarray(act), 10.0, period)
+    assert float(jnp.max(jnp.where(pr.valid, pr.r, 0.0))) < nb.cutoff
+    # a small drift of everything along z keeps it valid; a large one of a few must rebuild right
+    check = jax.jit(lambda nb, y: neighbors.still_valid(nb, y, jnp.asarray(act)))
+    assert bool(check(nb, jnp.asarray(x + [0.0, 0.0, 0.01])))
+    y = x.copy()
+    y[:5, 2] += 0.37
+    assert bool(check(nb, jnp.asarray(y))) == (not (_brute_periodic(y, act, 0.21, period)
+                                                    & ~(idx_mask(idx, len(x)))).any())
+    nb2 = jax.jit(lambda nb, y: neighbors.update(nb, y, jnp.asarray(act), force=True))(nb, jnp.asarray(y))
+    m2 = _brute_periodic(y, act, nb.cutoff, period)
+    idx2 = np.asarray(nb2.idx)
+    assert all(set(idx2[i][idx2[i] < len(x)]) == set(np.nonzero(m2[i])[0]) for i in range(len(x)))
+    with pytest.raises(ValueError, match="at least 3 cells"):
+        neighbors.allocate(x, act, 0.21, 0.05, period=(0.0, 0.0, 0.6))
+
+
+def idx_mask(idx, n):
+    """(N, N) mask of the pairs held in a neighbour index array."""
+    m = np.zeros((n, n), bool)
+    rows = np.repeat(np.arange(n), idx.shape[1])
+    keep = idx.reshape(-1) < n
+    m[rows[keep], idx.reshape(-1)[keep]] = True
+    return m
