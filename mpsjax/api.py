@@ -104,7 +104,7 @@ def build(cfg: dict) -> Built:
         surface_detection=pr["surface_detection"], surface_width=float(pr["surface_width"]),
         surface_asymmetry=pr["asymmetry_threshold"], density_relaxation=pr["density_relaxation"],
         switch_width=pr["switch_width"], ac_switch_width=cfg["anticlustering"]["switch_width"],
-        shifting_max=cfg["shifting"]["max_shift"])
+        shifting_max=cfg["shifting"]["max_shift"], period=tuple(data.period))
     gravity = scene.setting(cfg, "gravity")
     cs = cfg["anticlustering"]["sound_speed"]
     cs = 10.0 * data.velocity_scale if cs is None else cs
@@ -115,8 +115,8 @@ def build(cfg: dict) -> Built:
     state = make_state(data.position, data.velocity, data.kind, dtype,
                        active=data.active)   # inflow: inactive slots
     # initial number density (n^k of the first step, and (n_i)_s of eq. 11)
-    nb = neighbors.allocate(state.position, state.active, re_n, 0.0)
-    pr0 = op.pairs(state.position, nb.idx, state.active, model.far)
+    nb = neighbors.allocate(state.position, state.active, re_n, 0.0, period=model.period)
+    pr0 = op.pairs(state.position, nb.idx, state.active, model.far, model.period)
     n_init = op.number_density(pr0, kernel, re_n)
     state = state.replace(n_init=n_init, number_density=n_init)
     if pr["preconditioner"] == "two_level":

@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
+import math
 from importlib import resources
 from typing import Dict, Optional
 
@@ -27,6 +28,26 @@ def elliptical_drop(t, radius=1.0, strain_rate=100.0, steps=20000):
         k1 = f(y); k2 = f(y + h / 2 * k1); k3 = f(y + h / 2 * k2); k4 = f(y + h * k3)
         y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     return float(y[0]), float(y[1])
+
+
+def bessel_i(nu, x, terms=40):
+    """Modified Bessel function I_nu(x) of integer order, its power series
+    sum_m (x/2)^(2m+nu) / (m! (m+nu)!) (Abramowitz & Stegun 9.6.10)."""
+    x = np.asarray(x, float)
+    term = (x / 2) ** nu / math.factorial(nu)
+    total = np.zeros_like(x) + term
+    for m in range(1, terms):
+        term = term * (x / 2) ** 2 / (m * (m + nu))
+        total = total + term
+    return total
+
+
+def rayleigh_plateau(ka, sigma, density, radius):
+    """Signed omega^2 [1/s^2] of Rayleigh's (1878) inviscid capillary column mode
+    r = a (1 + eps e^{omega t} cos kz): omega^2 = sigma/(rho a^3) x I1(x)/I0(x) (1 - x^2),
+    x = ka (> 0: growth, < 0: an oscillation at sqrt(-omega^2))."""
+    x = np.asarray(ka, float)
+    return sigma / (density * radius ** 3) * x * bessel_i(1, x) / bessel_i(0, x) * (1 - x * x)
 
 
 def swirl_initial_pressure(x, y, length, omega, density, terms=200):

@@ -23,7 +23,7 @@ from .coupling import CouplingConfig, liquid_fraction
 from .effects import STRUCTURAL
 from .errors import ConfigError
 from .inflow import Nozzle
-from .references import elliptical_drop
+from .references import bessel_i, elliptical_drop
 from .state import DUMMY, FLUID, WALL, State
 
 
@@ -48,6 +48,7 @@ class SceneData:
     probes: Dict[str, Callable]     # name -> f(view, n0, idx) -> scalar (jittable)
     exact: Dict[str, float]         # exact/reference values the tests and reports use
     extra: Optional[JetSetup] = None   # jet scenes: active slots, nozzle, gas box, coupling
+    period: Tuple[float, ...] = ()     # per axis a periodic box length or 0 (neighbors); () none
 
     @property
     def active(self):
@@ -321,13 +322,13 @@ def _jet_gas(gs, g, d, upstream) -> gas_mod.GasConfig:
                              if sponge else ())
 
 
-def clusters(state: State, idx, radius, far):
+def clusters(state: State, idx, radius, far, period=()):
     """(label, root) of the connected components of the fluid particles, two particles linked
-    when closer than ``radius``: label propagation (each label the minimum over the linked
-    neighbours, with pointer jumping) until nothing changes."""
+    when closer than ``radius`` (minimum image along periodic axes): label propagation (each
+    label the minimum over the linked neighbours, with pointer jumping) until nothing changes."""
     n = state.position.shape[0]
     fluid = state.active & (state.kind == FLUID)
-    pr = op.pairs(state.position, idx, state.active, far)
+    pr = op.pairs(state.position, idx, state.active, far, period)
     link = pr.valid & (pr.r < radius) & fluid[:, None] & fluid[pr.j]
     ids = jnp.arange(n)
     lab0 = jnp.where(fluid, ids, n)
@@ -392,6 +393,111 @@ def jet_probes(nozzle, gcfg, l0, re, rho_l):
             "momentum_liquid": momentum_liquid, "momentum_gas": momentum_gas}
 
 
+# rayleigh_plateau3d: a detached body smaller than this fraction of one wavelength's liquid is a
+# satellite (counted by n_satellites, not n_droplets)
+SATELLITE_FRACTION = 0.25
+
+
+def build_column(cfg, scene: Scene):
+    """Rayleigh-Plateau column (``rayleigh_plateau3d``): a liquid cylinder of radius a along z,
+    periodic over ``wavelengths`` wavelengths 2 pi/k (k a = ``geometry.wavenumber``), at rest,
+    its cell-centred lattice (|(x, y)| < a; z spacing L/round(L/l0)) displaced by Rayleigh's
+    (1878) linear mode xi = A grad(I0(kr) cos kz), A k I1(ka) = eps a: divergence-free, with
+    surface r = a (1 + eps cos kz) to first order.  Probes in ``column_probes``."""
+    g = scene.geom(cfg)
+    l0 = float(scene.setting(cfg, "particles.spacing"))
+    a, ka, eps = float(g["radius"]), float(g["wavenumber"]), float(g["amplitude"])
+    waves = g["wavelengths"]
+    if isinstance(waves, float) and not waves.is_integer():
+        raise ConfigError(f"geometry.wavelengths: must be a whole number, got {waves!r}")
+    k, length = ka / a, int(waves) * 2 * math.pi * a / ka
+    nz = int(round(length / l0))
+    m = int(math.ceil(a / l0))
+    xy = lattice([(0.5 - m) * l0] * 2, [(m - 0.5) * l0] * 2, l0)
+    xy = xy[np.linalg.norm(xy, axis=1) < a]
+    z = (np.arange(nz) + 0.5) * length / nz
+    pos = np.concatenate([np.column_stack([xy, np.full(len(xy), zz)]) for zz in z])
+    r = np.linalg.norm(pos[:, :2], axis=1)
+    i1a = float(bessel_i(1, ka))
+    xi_r = eps * a * bessel_i(1, k * r) / i1a * np.cos(k * pos[:, 2])
+    xi_z = -eps * a * bessel_i(0, k * r) / i1a * np.sin(k * pos[:, 2])
+    pos[:, :2] += (xi_r / np.maximum(r, 1e-30))[:, None] * pos[:, :2]
+    pos[:, 2] += xi_z
+    rho, sigma = cfg["fluid"]["density"], cfg["fluid"]["surface_tension"]
+    u = math.sqrt(max(sigma, 1e-12) / (rho * a))          # capillary velocity sqrt(sigma/(rho a))
+    probes = column_probes(a, k, int(waves), length, length / nz, l0 * l0 * length / nz, len(pos),
+                           cfg["particles"]["re_number_density"] * l0)
+    exact = {"capillary_time": math.sqrt(rho * a ** 3 / max(sigma, 1e-12)), "period_length": length}
+    return SceneData(pos, np.zeros_like(pos), np.full(len(pos), FLUID), u, max(sigma, 1e-12) / a,
+                     probes, exact, period=(0.0, 0.0, length))
+
+
+def column_probes(a, k, waves, length, hz, vp, n_fluid, re):
+    """The probes of ``rayleigh_plateau3d``, each f(State, n0, idx) -> scalar (``hz``: the
+    lattice's z spacing, ``vp`` the volume per particle, ``re`` the link length r_e):
+    r_neck / r_bulge: the area-equivalent radius sqrt(vp sum_i h(z_i - z_p) / (pi hz)) of the
+    liquid at the neck planes z_p = (j + 1/2) 2 pi/k (the smallest) and bulge planes j 2 pi/k
+    (the largest), h the hat 1 - |dz|/hz (a partition of unity over evenly spaced layers, so
+    exact for an undeformed lattice column; 0 once the neck has pinched off);
+    amplitude: the cos kz moment eps = vp sum r^2 cos kz / (pi a^4 L) (for r = a(1 + eps cos kz),
+    int r^2 cos kz dV = pi a^4 eps L to first order), smooth in the positions;
+    n_droplets: detached bodies of at least SATELLITE_FRACTION of one wavelength's particles,
+    n_satellites the smaller ones, a body being a cluster linked closer than r_e that leaves an
+    axial gap > 0.9 r_e somewhere (the intact periodic column leaves none);
+    volume: vp sum_i n0/n*_i over the fluid with n*_i >= 0.97 n0 plus vp per particle below
+    (free surface): the liquid volume as the particles' number density sees it."""
+    period = (0.0, 0.0, length)
+    lam = 2 * math.pi / k
+    big = max(1, int(math.ceil(SATELLITE_FRACTION * n_fluid / waves)))
+
+    def planes(s, offset):
+        f = s.active & (s.kind == FLUID)
+        r2 = jnp.sum(s.position[:, :2] ** 2, axis=-1)
+        out = []
+        for j in range(waves):
+            dz = s.position[:, 2] - (j + offset) * lam
+            hat = jnp.maximum(1.0 - jnp.abs(dz - length * jnp.round(dz / length)) / hz, 0.0)
+            area = vp * jnp.sum(jnp.where(f, hat, 0.0)) / hz
+            out.append(jnp.sqrt(jnp.maximum(area, 1e-300) / math.pi) * (area > 0))
+        return jnp.stack(out)
+
+    def amplitude(s, n0, idx):
+        f = s.active & (s.kind == FLUID)
+        r2 = jnp.sum(s.position[:, :2] ** 2, axis=-1)
+        return vp * jnp.sum(jnp.where(f, r2 * jnp.cos(k * s.position[:, 2]), 0.0)) / (
+            math.pi * a ** 4 * length)
+
+    def bodies(s, idx):
+        """(main, satellites): detached bodies of >= ``big`` particles, and smaller ones."""
+        n = s.position.shape[0]
+        lab, root = clusters(s, idx, re, 10.0 * re, period)
+        f = s.active & (s.kind == FLUID)
+        z = jnp.where(f, jnp.mod(s.position[:, 2], length), length)
+        order = jnp.lexsort((z, lab))                    # by body, then z
+        ls, zs = lab[order], z[order]
+        same = ls[1:] == ls[:-1]
+        gap = jnp.zeros(n + 1, z.dtype).at[ls[1:]].max(jnp.where(same, zs[1:] - zs[:-1], 0.0))
+        first = jnp.full(n + 1, length, z.dtype).at[ls].min(zs)
+        last = jnp.zeros(n + 1, z.dtype).at[ls].max(zs)
+        gap = jnp.maximum(gap, first + length - last)[:n]     # the gap across z = 0
+        size = jnp.zeros(n + 1, jnp.int32).at[lab].add(f.astype(jnp.int32))[:n]
+        detached = root & (gap > 0.9 * re)
+        return jnp.sum(detached & (size >= big)), jnp.sum(detached & (size < big))
+
+    def volume(s, n0, idx):
+        f = s.active & (s.kind == FLUID)
+        nd = s.number_density
+        inner = f & (nd >= 0.97 * n0)
+        return vp * (jnp.sum(jnp.where(inner, n0 / jnp.where(inner, nd, 1.0), 0.0))
+                     + jnp.sum(f & ~inner))
+
+    return {"r_neck": lambda s, n0, idx: jnp.min(planes(s, 0.5)),
+            "r_bulge": lambda s, n0, idx: jnp.max(planes(s, 0.0)),
+            "amplitude": amplitude,
+            "n_droplets": lambda s, n0, idx: bodies(s, idx)[0].astype(s.position.dtype),
+            "n_satellites": lambda s, n0, idx: bodies(s, idx)[1].astype(s.position.dtype),
+            "volume": volume}
+
 
 def _scene(name, dim, summary, geometry, defaults, effects, builder):
     return Scene(name, dim, summary, geometry, defaults, tuple(effects), builder)
@@ -447,5 +553,10 @@ SCENES = {
                {"particles.spacing": 5e-5, "time.t_end": 5e-5, "time.dt_max": 5e-7,
                 "gravity": [0.0, 0.0, 0.0]},
                ["viscosity", "surface_tension", "walls", "gas", "inflow"], build_jet),
+        _scene("rayleigh_plateau3d", 3, "water column a = 0.25 mm, periodic along z, perturbed "
+               "r = a(1 + eps cos kz): Rayleigh-Plateau break-up",
+               {"radius": 2.5e-4, "wavenumber": 0.7, "amplitude": 0.05, "wavelengths": 1},
+               {"particles.spacing": 3.125e-5, "time.t_end": 4e-3, "time.dt_max": 5e-6,
+                "gravity": [0.0, 0.0, 0.0]}, ["surface_tension"], build_column),
     ]
 }

@@ -1,0 +1,24 @@
+# Rayleigh-Plateau break-up (issue 16): a water column a = 0.25 mm, periodic along z over one
+# wavelength, perturbed r = a (1 + eps cos kz) by Rayleigh's linear mode, at rest, no gravity.
+# Capillary time sqrt(rho a^3/sigma) = 4.63e-4 s; at ka = 0.7 the inviscid growth rate is
+# 0.343/t_c = 741/s (scripts/rayleigh_plateau.py, docs/two_phase.md).
+scene: rayleigh_plateau3d
+scheme: MPS-HS-HL-ECS-GC-BK
+effects: [surface_tension]
+particles:
+  spacing: 3.125e-5            # a/8
+fluid:
+  density: 1000.0
+  viscosity: 0.0               # Rayleigh's inviscid column
+  surface_tension: 0.0728
+gravity: [0.0, 0.0, 0.0]
+time:
+  t_end: 4.0e-3
+  dt_max: 5.0e-6               # capillary-wave limit sqrt(rho l0^3/(2 pi sigma)) = 8.2e-6 s
+output:
+  interval: 2.0e-4
+geometry:
+  radius: 2.5e-4
+  wavenumber: 0.7              # k a
+  amplitude: 0.05              # eps
+  wavelengths: 1
