@@ -1,0 +1,114 @@
+"""rayleigh_plateau3d against Rayleigh's inviscid dispersion relation, and a pinch-off run.
+
+Growth: for each ka, the column starts at rest with amplitude eps; linear theory gives
+A(t)/A(0) = cosh(omega t) (the growing and decaying modes, equal at rest), omega^2 =
+sigma/(rho a^3) x I1(x)/I0(x) (1 - x^2).  omega is fitted (least squares on A/A0 = cosh(omega t),
+for A/A0 <= --ratio-max: the linear regime) to the probe ``amplitude``; ka >= 1 is reported as
+max A/A0 (no growth expected).  Pinch-off: ka = 0.7 run until ``n_droplets`` > 0 (or --pinch-end),
+reporting r_neck, n_droplets, n_satellites and the volume change.  Prints tables.
+
+    python scripts/rayleigh_plateau.py --spacing 6.25e-5            # a/4 (minutes)
+    python scripts/rayleigh_plateau.py --spacing 3.125e-5 --ka 0.5 0.7 0.9 1.2 --pinch
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+import mpsjax
+from mpsjax.references import rayleigh_plateau
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "configs" / "rayleigh_plateau3d.yaml"
+
+
+def fit_cosh(t, ratio, ratio_max):
+    """Least-squares omega of ratio = cosh(omega t) over the points with ratio <= ratio_max."""
+    keep = ratio <= ratio_max
+    t, ratio = t[keep], ratio[keep]
+    grid = np.linspace(0.0, 5.0 / max(t[-1], 1e-30), 2001)
+    err = [np.sum((np.cosh(w * t) - ratio) ** 2) for w in grid]
+    w0 = grid[int(np.argmin(err))]
+    fine = np.linspace(max(w0 - grid[1], 0.0), w0 + grid[1], 401)
+    return float(fine[int(np.argmin([np.sum((np.cosh(w * t) - ratio) ** 2) for w in fine]))])
+
+
+def run(overrides):
+    cfg = mpsjax.load_config(str(CONFIG), ["output.vtk=false"] + overrides)
+    t0 = time.time()
+    res = mpsjax.simulate(cfg)
+    rows = {k: np.asarray(v) for k, v in res.rows.items()}
+    return cfg, res, rows, time.time() - t0
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--spacing", type=float, default=3.125e-5)
+    ap.add_argument("--ka", type=float, nargs="*", default=[0.5, 0.7, 0.9, 1.2])
+    ap.add_argument("--amplitude", type=float, default=0.05)
+    ap.add_argument("--omega-t", type=float, default=2.0, help="run to omega t = this")
+    ap.add_argument("--ratio-max", type=float, default=3.0)
+    ap.add_argument("--dt-max", type=float, default=None, help="default: 0.6 x capillary limit")
+    ap.add_argument("--pinch", action="store_true")
+    ap.add_argument("--pinch-end", type=float, default=1.2e-2)
+    ap.add_argument("--json", type=str, default=None)
+    a = ap.parse_args()
+    base = mpsjax.load_config(str(CONFIG))
+    rad, sigma, rho = (base["geometry"]["radius"], base["fluid"]["surface_tension"],
+                       base["fluid"]["density"])
+    l0 = a.spacing
+    dt = a.dt_max or 0.6 * math.sqrt(rho * l0 ** 3 / (2 * math.pi * sigma))  # Brackbill et al. 1992
+    common = [f"particles.spacing={l0}", f"time.dt_max={dt}", f"geometry.amplitude={a.amplitude}"]
+    tc = math.sqrt(rho * rad ** 3 / sigma)
+    out = {"spacing": l0, "dt_max": dt, "growth": [], "pinch": None}
+    print(f"a = {rad} m, l0 = a/{rad / l0:.3g}, eps = {a.amplitude}, dt_max = {dt:.3g} s, "
+          f"t_c = {tc:.4g} s")
+    print("| ka | omega theory [1/s] | omega MPS [1/s] | error % | max A/A0 | steps | wall s | N |")
+    print("|---|---|---|---|---|---|---|---|")
+    for ka in a.ka:
+        w2 = float(rayleigh_plateau(ka, sigma, rho, rad))
+        w = math.sqrt(abs(w2))
+        t_end = a.omega_t / w
+        cfg, res, rows, wall = run(common + [f"geometry.wavenumber={ka}", f"time.t_end={t_end}"])
+        t = np.concatenate([[0.0], rows["time"]])
+        amp = rows["amplitude"]
+        ratio = amp / amp[0]
+        ratio = np.concatenate([[1.0], ratio])   # first row is after one step: A(0) ~ amp[0]
+        n = int(np.sum(np.asarray(mpsjax.build(cfg).state.active)))
+        if w2 > 0:
+            wm = fit_cosh(t, ratio, a.ratio_max)
+            err = f"{100 * (wm / w - 1):+.1f}"
+            wms = f"{wm:.1f}"
+        else:
+            wms, err = "-", "-"
+        print(f"| {ka} | {'' if w2 > 0 else 'i '}{w:.1f} | {wms} | {err} | {ratio.max():.3f} | "
+              f"{res.steps} | {wall:.0f} | {n} |  {res.status}")
+        out["growth"].append(dict(ka=ka, omega_theory=w if w2 > 0 else -w,
+                                  omega_mps=None if w2 <= 0 else wm, max_ratio=float(ratio.max()),
+                                  steps=res.steps, wall_s=wall, status=res.status,
+                                  t=t.tolist(), ratio=ratio.tolist()))
+    if a.pinch:
+        cfg, res, rows, wall = run(common + ["geometry.wavenumber=0.7", f"time.t_end={a.pinch_end}"])
+        nd, vol = rows["n_droplets"], rows["volume"]
+        hit = np.nonzero(nd > 0)[0]
+        k = int(hit[0]) if len(hit) else len(nd) - 1
+        print(f"pinch-off (ka = 0.7): status {res.status}, t = {rows['time'][k]:.4g} s "
+              f"(t/t_c = {rows['time'][k] / tc:.2f}), r_neck = {rows['r_neck'][k]:.3g} m, "
+              f"n_droplets = {nd[-1]:.0f}, n_satellites = {rows['n_satellites'][-1]:.0f}, "
+              f"volume change max {100 * np.max(np.abs(vol / vol[0] - 1)):.2f} %, "
+              f"{res.steps} steps, {wall:.0f} s")
+        out["pinch"] = dict(status=res.status, reason=res.reason, t_pinch=float(rows["time"][k]),
+                            n_droplets=float(nd[-1]), n_satellites=float(rows["n_satellites"][-1]),
+                            volume_change=float(np.max(np.abs(vol / vol[0] - 1))),
+                            r_neck=rows["r_neck"].tolist(), time=rows["time"].tolist())
+    if a.json:
+        Path(a.json).write_text(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
