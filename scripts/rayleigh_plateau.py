@@ -3,12 +3,14 @@
 Growth: for each ka, the column starts at rest with amplitude eps; linear theory gives
 A(t)/A(0) = cosh(omega t) (the growing and decaying modes, equal at rest), omega^2 =
 sigma/(rho a^3) x I1(x)/I0(x) (1 - x^2).  omega is fitted (least squares on A/A0 = cosh(omega t),
-for A/A0 <= --ratio-max: the linear regime) to the probe ``amplitude``; ka >= 1 is reported as
+over theory omega t <= --fit-omega-t, A/A0 <= --ratio-max and up to the first maximum of A: the
+linear regime) to the probe ``amplitude``; ka >= 1 is reported as
 max A/A0 (no growth expected).  Pinch-off: ka = 0.7 run until ``n_droplets`` > 0 (or --pinch-end),
 reporting r_neck, n_droplets, n_satellites and the volume change.  Prints tables.
 
     python scripts/rayleigh_plateau.py --spacing 6.25e-5            # a/4 (minutes)
     python scripts/rayleigh_plateau.py --spacing 3.125e-5 --ka 0.5 0.7 0.9 1.2 --pinch
+    python scripts/rayleigh_plateau.py --curvature 6.25e-5 3.125e-5   # the initial curvature only
 """
 from __future__ import annotations
 
@@ -21,21 +23,50 @@ from pathlib import Path
 import numpy as np
 
 import mpsjax
+from mpsjax import neighbors, surface_tension
+from mpsjax import operators as op
+from mpsjax import surface as fs
 from mpsjax.references import rayleigh_plateau
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "rayleigh_plateau3d.yaml"
 
 
-def fit_cosh(t, ratio, ratio_max):
-    """Least-squares omega of ratio = cosh(omega t) over the points with ratio <= ratio_max."""
-    keep = ratio <= ratio_max
+def fit_cosh(t, ratio, ratio_max, t_max):
+    """Least-squares omega of ratio = cosh(omega t) over the linear regime: t <= t_max, ratio <=
+    ratio_max, and up to the ratio's first maximum (a turning amplitude is no longer the mode)."""
+    first_max = int(np.argmax(np.diff(ratio) < 0)) if np.any(np.diff(ratio) < 0) else len(ratio) - 1
+    keep = (t <= t_max) & (ratio <= ratio_max) & (np.arange(len(t)) <= first_max)
     t, ratio = t[keep], ratio[keep]
     grid = np.linspace(0.0, 5.0 / max(t[-1], 1e-30), 2001)
     err = [np.sum((np.cosh(w * t) - ratio) ** 2) for w in grid]
     w0 = grid[int(np.argmin(err))]
     fine = np.linspace(max(w0 - grid[1], 0.0), w0 + grid[1], 401)
     return float(fine[int(np.argmin([np.sum((np.cosh(w * t) - ratio) ** 2) for w in fine]))])
+
+
+def curvature_response(spacings, kas, eps=0.05):
+    """The surface curvature of the initial column (no time step): least-squares
+    kappa = k0 + k1 cos kz over the free-surface particles, against theory k0 a = 1 and
+    k1 a/eps = (ka)^2 - 1 (the driving of the instability: kappa = 1/R - R'' to first order)."""
+    print("| l0 | ka | mean kappa a | cos-amplitude kappa_1 a/eps | theory (ka)^2 - 1 | surface particles |")
+    print("|---|---|---|---|---|---|")
+    for l0 in spacings:
+        for ka in kas:
+            cfg = mpsjax.load_config(str(CONFIG), [f"particles.spacing={l0}",
+                                                   f"geometry.wavenumber={ka}",
+                                                   f"geometry.amplitude={eps}"])
+            b = mpsjax.build(cfg)
+            m, s = b.model, b.state
+            a = cfg["geometry"]["radius"]
+            nb = neighbors.allocate(s.position, s.active, m.r_search, 0.0, period=m.period)
+            pr = op.pairs(s.position, nb.idx, s.active, m.far, m.period)
+            surf = fs.margin(m, pr, op.number_density(pr, m.kernel, m.re_n), pr.valid) > 0
+            kap = np.asarray(surface_tension.curvature(m, pr, s.active, surf))[np.asarray(surf)]
+            c = np.cos(ka / a * np.asarray(s.position[:, 2])[np.asarray(surf)])
+            k0, k1 = np.linalg.lstsq(np.column_stack([np.ones_like(c), c]), kap, rcond=None)[0]
+            print(f"| a/{a / l0:.3g} | {ka} | {k0 * a:.3f} | {k1 * a / eps:+.3f} | {ka * ka - 1:+.3f} "
+                  f"| {len(c)} |")
 
 
 def run(overrides):
@@ -53,11 +84,17 @@ def main():
     ap.add_argument("--amplitude", type=float, default=0.05)
     ap.add_argument("--omega-t", type=float, default=2.0, help="run to omega t = this")
     ap.add_argument("--ratio-max", type=float, default=3.0)
+    ap.add_argument("--fit-omega-t", type=float, default=1.0,
+                    help="fit over theory omega t <= this (the linear regime)")
     ap.add_argument("--dt-max", type=float, default=None, help="default: 0.6 x capillary limit")
     ap.add_argument("--pinch", action="store_true")
     ap.add_argument("--pinch-end", type=float, default=1.2e-2)
     ap.add_argument("--json", type=str, default=None)
+    ap.add_argument("--curvature", type=float, nargs="*", default=None,
+                    help="only the initial column's curvature at these spacings")
     a = ap.parse_args()
+    if a.curvature:
+        return curvature_response(a.curvature, a.ka)
     base = mpsjax.load_config(str(CONFIG))
     rad, sigma, rho = (base["geometry"]["radius"], base["fluid"]["surface_tension"],
                        base["fluid"]["density"])
@@ -81,7 +118,7 @@ def main():
         ratio = np.concatenate([[1.0], ratio])   # first row is after one step: A(0) ~ amp[0]
         n = int(np.sum(np.asarray(mpsjax.build(cfg).state.active)))
         if w2 > 0:
-            wm = fit_cosh(t, ratio, a.ratio_max)
+            wm = fit_cosh(t, ratio, a.ratio_max, a.fit_omega_t / w)
             err = f"{100 * (wm / w - 1):+.1f}"
             wms = f"{wm:.1f}"
         else:

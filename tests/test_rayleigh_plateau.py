@@ -90,15 +90,14 @@ def test_grad_wrt_sigma_matches_finite_differences():
     roll = ro.make_rollout(m, {"amplitude": b.probes["amplitude"]}, chunk=2)
     dts = jnp.full((4,), 2e-5, b.state.position.dtype)
 
-    @jax.jit
     def loss(sigma):
         carry, rows = roll({**b.params, "surface_tension": sigma}, driver.init_carry(b.state, nb), dts)
         return rows["amplitude"][-1], carry.code
 
-    val_grad = jax.jit(jax.value_and_grad(lambda s: loss(s)[0]))
+    val_grad = jax.jit(jax.value_and_grad(loss, has_aux=True))   # one compile for all three
     s0 = jnp.asarray(SIGMA, b.state.position.dtype)
-    (v, g), code = val_grad(s0), int(loss(s0)[1])
-    assert code in (driver.RUNNING, driver.DONE), code
+    (v, code), g = val_grad(s0)
+    assert int(code) in (driver.RUNNING, driver.DONE), int(code)
     h = 1e-4 * SIGMA
-    fd = (float(loss(s0 + h)[0]) - float(loss(s0 - h)[0])) / (2 * h)
+    fd = (float(val_grad(s0 + h)[0][0]) - float(val_grad(s0 - h)[0][0])) / (2 * h)
     assert g != 0 and abs(float(g) - fd) <= 1e-3 * abs(fd), (float(g), fd)
