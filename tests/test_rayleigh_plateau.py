@@ -90,14 +90,16 @@ def test_grad_wrt_sigma_matches_finite_differences():
     roll = ro.make_rollout(m, {"amplitude": b.probes["amplitude"]}, chunk=2)
     dts = jnp.full((4,), 2e-5, b.state.position.dtype)
 
+    @jax.jit
     def loss(sigma):
         carry, rows = roll({**b.params, "surface_tension": sigma}, driver.init_carry(b.state, nb), dts)
         return rows["amplitude"][-1], carry.code
 
-    val_grad = jax.jit(jax.value_and_grad(loss, has_aux=True))   # one compile for all three
+    # forward-only differences (measured faster than three value_and_grad calls)
+    grad = jax.jit(jax.grad(lambda s: loss(s)[0]))
     s0 = jnp.asarray(SIGMA, b.state.position.dtype)
-    (v, code), g = val_grad(s0)
-    assert int(code) in (driver.RUNNING, driver.DONE), int(code)
+    g, code = grad(s0), int(loss(s0)[1])
+    assert code in (driver.RUNNING, driver.DONE), code
     h = 1e-4 * SIGMA
-    fd = (float(val_grad(s0 + h)[0][0]) - float(val_grad(s0 - h)[0][0])) / (2 * h)
+    fd = (float(loss(s0 + h)[0]) - float(loss(s0 - h)[0])) / (2 * h)
     assert g != 0 and abs(float(g) - fd) <= 1e-3 * abs(fd), (float(g), fd)
