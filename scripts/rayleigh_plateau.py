@@ -3,7 +3,7 @@
 Growth: for each ka, the column starts at rest with amplitude eps; linear theory gives
 A(t)/A(0) = cosh(omega t) (the growing and decaying modes, equal at rest), omega^2 =
 sigma/(rho a^3) x I1(x)/I0(x) (1 - x^2).  omega is fitted (least squares on A/A0 = cosh(omega t),
-over theory omega t <= --fit-omega-t, A/A0 <= --ratio-max and up to the first maximum of A: the
+over theory omega t <= --fit-omega-t, A/A0 <= --ratio-max and up to A's largest value there: the
 linear regime) to the probe ``amplitude``; ka >= 1 is reported as
 max A/A0 (no growth expected).  Pinch-off: ka = 0.7 run until ``n_droplets`` > 0 (or --pinch-end),
 reporting r_neck, n_droplets, n_satellites and the volume change.  Prints tables.
@@ -34,9 +34,11 @@ CONFIG = ROOT / "configs" / "rayleigh_plateau3d.yaml"
 
 def fit_cosh(t, ratio, ratio_max, t_max):
     """Least-squares omega of ratio = cosh(omega t) over the linear regime: t <= t_max, ratio <=
-    ratio_max, and up to the ratio's first maximum (a turning amplitude is no longer the mode)."""
-    first_max = int(np.argmax(np.diff(ratio) < 0)) if np.any(np.diff(ratio) < 0) else len(ratio) - 1
-    keep = (t <= t_max) & (ratio <= ratio_max) & (np.arange(len(t)) <= first_max)
+    ratio_max, and up to the ratio's largest value there (a turning amplitude is no longer the
+    mode)."""
+    window = (t <= t_max) & (ratio <= ratio_max)
+    peak = int(np.argmax(np.where(window, ratio, -np.inf)))
+    keep = window & (np.arange(len(t)) <= peak)
     t, ratio = t[keep], ratio[keep]
     grid = np.linspace(0.0, 5.0 / max(t[-1], 1e-30), 2001)
     err = [np.sum((np.cosh(w * t) - ratio) ** 2) for w in grid]

@@ -1,6 +1,6 @@
 """Rayleigh-Plateau column (scene rayleigh_plateau3d, issue 16): the probes on the initial
 column, the perturbation grows at ka = 0.7 and does not at ka = 1.2 (coarse, a/4, short runs;
-the growth-rate table at a/8 is scripts/rayleigh_plateau.py, docs/two_phase.md), and jax.grad
+the growth-rate and curvature tables: scripts/rayleigh_plateau.py, docs/two_phase.md), and jax.grad
 of the amplitude through a few steps with respect to sigma equals central finite differences."""
 import math
 from pathlib import Path
