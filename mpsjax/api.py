@@ -112,7 +112,7 @@ def build(cfg: dict) -> Built:
         surface_detection=pr["surface_detection"], surface_width=float(pr["surface_width"]),
         surface_asymmetry=pr["asymmetry_threshold"], density_relaxation=pr["density_relaxation"],
         switch_width=pr["switch_width"], ac_switch_width=cfg["anticlustering"]["switch_width"],
-        shifting_max=cfg["shifting"]["max_shift"])
+        shifting_max=cfg["shifting"]["max_shift"], period=tuple(data.period))
     gravity = scene.setting(cfg, "gravity")
     cs = cfg["anticlustering"]["sound_speed"]
     cs = 10.0 * data.velocity_scale if cs is None else cs
@@ -137,18 +137,18 @@ def build(cfg: dict) -> Built:
     return Built(cfg, model, params, state, limits, data.probes, data)
 
 
-@functools.partial(jax.jit, static_argnames=("kernel", "re", "far"))
-def _number_density(position, idx, active, kernel, re, far):
-    return op.number_density(op.pairs(position, idx, active, far), kernel, re)
+@functools.partial(jax.jit, static_argnames=("kernel", "re", "far", "period"))
+def _number_density(position, idx, active, kernel, re, far, period=()):
+    return op.number_density(op.pairs(position, idx, active, far, period), kernel, re)
 
 
 def initial_number_density(state: State, model: Model):
     """n_i = sum_j w(r_ij) (below eq. 5) at the initial positions with ``model``'s kernel and
     r_e: a list without skin (``neighbors.allocate``), the sum as one jitted program (bit for
     bit the eager sum: the order of the list's entries is kept)."""
-    nb = neighbors.allocate(state.position, state.active, model.re_n, 0.0)
+    nb = neighbors.allocate(state.position, state.active, model.re_n, 0.0, period=model.period)
     return _number_density(state.position, nb.idx, state.active, model.kernel, model.re_n,
-                           model.far)
+                           model.far, model.period)
 
 
 def simulate(cfg_or_built, progress=None, **hooks) -> Result:

@@ -17,6 +17,12 @@ Backend ``jax_md``: jax-md's dense cell list (``jax_md.partition.neighbor_list``
 around the particles at allocation (with room to spread); a particle leaving the box counts as
 an overflow, so the integrator re-allocates a larger box.  It needs every slot active, and costs
 the ~8 s ``import jax_md``; measured against ``hash`` in docs/dependencies.md.
+
+Periodic axes (``period``, per axis a box length L or 0): positions are never wrapped; every pair
+displacement is the minimum image (``displacement``), the cells along a periodic axis are
+L/floor(L/cutoff) wide and their index is taken modulo floor(L/cutoff) (>= 3, so no pair is found
+twice), and only the fixed frame of ``_frames`` is used (a rotation or stretch does not map the
+periodic images onto each other).
 """
 from __future__ import annotations
 
@@ -51,10 +57,42 @@ class NeighborList:
     box_size: tuple = dataclasses.field(metadata=dict(static=True))       # jax_md backend only
     factor: float = dataclasses.field(metadata=dict(static=True))         # capacity multiplier
     backend: str = dataclasses.field(metadata=dict(static=True))
+    period: tuple = dataclasses.field(default=(), metadata=dict(static=True))  # () or per axis L/0
 
 
-def _cells(position, cell_size):
-    return jnp.floor(position / cell_size).astype(jnp.int32)
+def displacement(xj, xi, period=()):
+    """r_ij = x_j - x_i, along each periodic axis (period[a] = L > 0) its minimum image
+    x - L round(x / L) (Allen & Tildesley 1987, sec. 1.5.3); ``period`` () or 0: free axes."""
+    d = xj - xi
+    if not any(period):
+        return d
+    return jnp.stack([minimum_image(d[..., a], L) for a, L in enumerate(period)], axis=-1)
+
+
+def minimum_image(da, L):
+    """The minimum image of a coordinate difference along an axis of period L (0: none)."""
+    return da - L * jnp.round(da / L) if L else da
+
+
+def _periodic_cells(period, cutoff):
+    """Cells per periodic axis, floor(L/cutoff) (0 for a free axis)."""
+    return tuple(int(math.floor(L / cutoff + 1e-9)) if L else 0 for L in period)
+
+
+def _wrap(cells, ncell):
+    """Cell coordinates taken modulo the cell count of each periodic axis."""
+    if not any(ncell):
+        return cells
+    return jnp.stack([cells[..., a] % m if m else cells[..., a] for a, m in enumerate(ncell)], -1)
+
+
+def _cells(position, cell_size, period=()):
+    """Integer cell coordinates; along a periodic axis cells of side L/floor(L/cell_size)."""
+    if not any(period):
+        return jnp.floor(position / cell_size).astype(jnp.int32)
+    ncell = _periodic_cells(period, cell_size)
+    side = jnp.asarray([L / m if m else cell_size for L, m in zip(period, ncell)], position.dtype)
+    return _wrap(jnp.floor(position / side).astype(jnp.int32), ncell)
 
 
 def _mix(h):
@@ -91,10 +129,10 @@ def _cell_key(cells):
     return k
 
 
-def _grid(position, active, cutoff, table_size):
+def _grid(position, active, cutoff, table_size, period=()):
     """Particles sorted into hashed cells of side ``cutoff``: (cells, order, start, count) with
     bucket b holding ``order[start[b] : start[b] + count[b]]`` (inactive slots in none)."""
-    cells = _cells(position, cutoff)
+    cells = _cells(position, cutoff, period)
     h = jnp.where(active, _hash(cells, table_size), table_size)  # inactive -> sentinel bucket
     order = jnp.argsort(h)
     sorted_h = h[order]
@@ -104,7 +142,7 @@ def _grid(position, active, cutoff, table_size):
     return cells, order, start, count
 
 
-def _near(grid, active, query, bucket_capacity, table_size):
+def _near(grid, active, query, bucket_capacity, table_size, ncell=()):
     """Candidates (M, 3^d, B) of the particles ``query`` (M,; ``None``: every particle) from
     the 3^d grid cells around each, and the mask of the real ones: a hash collision's
     candidates are removed by comparing cell coordinates, self and inactive slots are excluded.
@@ -117,7 +155,7 @@ def _near(grid, active, query, bucket_capacity, table_size):
     else:
         qcells, qactive = cells[query], active[query]
     offsets = jnp.asarray(list(itertools.product((-1, 0, 1), repeat=d)), jnp.int32)  # (3^d, d)
-    ncell = qcells[:, None, :] + offsets[None, :, :]                                  # (M, 3^d, d)
+    ncell = _wrap(qcells[:, None, :] + offsets[None, :, :], ncell)                     # (M, 3^d, d)
     hb = _hash(ncell, table_size)                                                     # (M, 3^d)
     slot = jnp.arange(bucket_capacity, dtype=jnp.int32)
     pos_in_sorted = start[hb][..., None] + slot                                       # (M, 3^d, B)
@@ -128,12 +166,13 @@ def _near(grid, active, query, bucket_capacity, table_size):
     return cand, real & active[cand]
 
 
-def _dist2(x, j, xi):
-    """|x_j - xi|^2 for an index array j and points xi (..., d) broadcastable against it, one
-    component at a time (fast scalar gathers; the same rounding wherever it is used)."""
+def _dist2(x, j, xi, period=()):
+    """|x_j - xi|^2 (minimum image along periodic axes) for an index array j and points xi
+    (..., d) broadcastable against it, one component at a time (fast scalar gathers; the same
+    rounding wherever it is used)."""
     d2 = 0.0
     for a in range(x.shape[1]):
-        d2 = d2 + (x[:, a][j] - xi[..., a]) ** 2
+        d2 = d2 + minimum_image(x[:, a][j] - xi[..., a], period[a] if period else 0.0) ** 2
     return d2
 
 
@@ -156,43 +195,47 @@ def _map_blocks(fn, query, per_query):
     return jax.tree_util.tree_map(lambda v: v.reshape((nb * block,) + v.shape[2:])[:m], out)
 
 
-def _candidates(position, active, grid, q, real_q, radius, bucket_capacity, table_size):
-    """Candidates (M, 3^d B) of the query particles ``q`` and the mask of those closer than
-    ``radius`` (of real queries, ``real_q``)."""
-    cand, real = _near(grid, active, q, bucket_capacity, table_size)
-    ok = real & real_q[:, None, None] & (_dist2(position, cand, position[q][:, None, None, :])
-                                         < radius * radius)
+def _candidates(position, active, grid, q, real_q, radius, bucket_capacity, table_size,
+                period=()):
+    """Candidates (M, 3^d B) of the query particles ``q`` in a grid of cells of side ``radius``
+    and the mask of those closer than ``radius`` (of real queries, ``real_q``; minimum image
+    along periodic axes)."""
+    cand, real = _near(grid, active, q, bucket_capacity, table_size,
+                       _periodic_cells(period, radius))
+    ok = real & real_q[:, None, None] & (_dist2(position, cand, position[q][:, None, None, :],
+                                                period) < radius * radius)
     return cand, ok
 
 
-def _counts(position, active, cutoff, r_search, bucket_capacity, table_size):
+def _counts(position, active, cutoff, r_search, bucket_capacity, table_size, period=()):
     """Per particle: the neighbours within ``cutoff`` and within ``r_search``, and the largest
     bucket (exact while no bucket holds more than ``bucket_capacity``), block by block."""
     n, d = position.shape
-    grid = _grid(position, active, cutoff, table_size)
+    grid = _grid(position, active, cutoff, table_size, period)
 
     def fn(q, real_q):
         cand, ok = _candidates(position, active, grid, q, real_q, cutoff, bucket_capacity,
-                               table_size)
-        tight = ok & (_dist2(position, cand, position[q][:, None, None, :]) < r_search * r_search)
+                               table_size, period)
+        tight = ok & (_dist2(position, cand, position[q][:, None, None, :], period)
+                      < r_search * r_search)
         return jnp.sum(ok, axis=(1, 2)), jnp.sum(tight, axis=(1, 2))
 
     c, t = _map_blocks(fn, jnp.arange(n), 3 ** d * bucket_capacity)
     return jnp.max(c), jnp.max(t), jnp.max(grid[3])
 
 
-_counts_jit = jax.jit(_counts, static_argnums=(2, 3, 4, 5))
+_counts_jit = jax.jit(_counts, static_argnums=(2, 3, 4, 5, 6))
 
 
-def _build_hash(position, active, cutoff, capacity, bucket_capacity, table_size):
+def _build_hash(position, active, cutoff, capacity, bucket_capacity, table_size, period=()):
     """Cell-list build over a hashed infinite grid, block by block (``_map_blocks``); returns
     (idx, max_count, max_bucket)."""
     n, d = position.shape
-    grid = _grid(position, active, cutoff, table_size)
+    grid = _grid(position, active, cutoff, table_size, period)
 
     def fn(q, real_q):
         cand, ok = _candidates(position, active, grid, q, real_q, cutoff, bucket_capacity,
-                               table_size)
+                               table_size, period)
         m = q.shape[0]
         rank = _inclusive_rank(ok).reshape(m, -1) - 1
         ok = ok.reshape(m, -1)
@@ -220,7 +263,7 @@ def _rebuild(nbrs: NeighborList, position, active) -> NeighborList:
         overflow = md.did_buffer_overflow.astype(bool) | ~inside
     else:
         idx, mc, mb = _build_hash(position, active, nbrs.cutoff, nbrs.capacity,
-                                  nbrs.bucket_capacity, nbrs.table_size)
+                                  nbrs.bucket_capacity, nbrs.table_size, nbrs.period)
         overflow = (mc > nbrs.capacity) | (mb > nbrs.bucket_capacity)
     return dataclasses.replace(
         nbrs, idx=idx, md=md, reference=position, overflow=nbrs.overflow | overflow,
@@ -279,6 +322,8 @@ def _frames(nbrs: NeighborList, x, active, velocity=None, dt=0.0):
     # (name, F, c, sigma_min(F)): x ~ x0 F^T + c
     frames = [("fixed", eye, zero, 1.0), ("rigid", rot, c1 - rot @ c0, 1.0),
               ("affine", lin, c1 - lin @ c0, jnp.linalg.svd(lin, compute_uv=False)[-1])]
+    if any(nbrs.period):   # periodic images: only F = I maps them onto each other
+        frames = frames[:1]
     if velocity is not None:
         u = velocity
         vc, uc = _centred(u, w)
@@ -353,19 +398,21 @@ def _check(nbrs: NeighborList, position, active, velocity=None, dt=0.0):
 
     def search():
         q = jnp.nonzero(best_mask, size=m_cap, fill_value=0)[0]
-        grid = _grid(0.5 * (x + x_hat), active, nbrs.cutoff, nbrs.table_size)
+        per = nbrs.period
+        grid = _grid(0.5 * (x + x_hat), active, nbrs.cutoff, nbrs.table_size, per)
+        ncell = _periodic_cells(per, nbrs.cutoff)
         d = x.shape[1]
 
         def near(q, j, sh):  # close now or after the move; j (M, ...) with sh its broadcast shape
-            close = _dist2(x, j, x[q].reshape(sh)) < r_s * r_s
+            close = _dist2(x, j, x[q].reshape(sh), per) < r_s * r_s
             if not moving:
                 return close
             r_move = r_s + 0.25 * dt * jnp.sqrt(_dist2(u, j, u[q].reshape(sh)))
-            return close | (_dist2(x_hat, j, x_hat[q].reshape(sh)) < r_move * r_move)
+            return close | (_dist2(x_hat, j, x_hat[q].reshape(sh), per) < r_move * r_move)
 
         def fn(q, real_q):   # one block of movers (_map_blocks): none missing from its row
             m = q.shape[0]
-            cand, real = _near(grid, active, q, nbrs.bucket_capacity, nbrs.table_size)
+            cand, real = _near(grid, active, q, nbrs.bucket_capacity, nbrs.table_size, ncell)
             rows = nbrs.idx[q]
             j = jnp.minimum(rows, n - 1)
             found = jnp.sum(real & near(q, cand, (m, 1, 1, d)), axis=(1, 2))
@@ -396,12 +443,22 @@ def still_valid(nbrs: NeighborList, position, active):
 
 
 def allocate(position, active, r_search, skin, capacity_factor=1.5, backend="hash",
-             min_capacity=None) -> NeighborList:
+             min_capacity=None, period=()) -> NeighborList:
     """Measure the counts at ``position`` and allocate a list with spare capacity (outside jit).
 
-    ``min_capacity`` (capacity, bucket_capacity) lets a re-allocation after an overflow grow."""
+    ``min_capacity`` (capacity, bucket_capacity) lets a re-allocation after an overflow grow;
+    ``period`` (per axis a box length, 0 for a free axis; () none) makes axes periodic."""
     if backend not in ("hash", "jax_md"):
         raise ValueError(f"neighbors.backend: unknown backend {backend!r} (hash | jax_md)")
+    period = tuple(float(L) for L in period) if any(period) else ()
+    if period and backend == "jax_md":
+        raise ValueError("neighbors.backend: jax_md does not support periodic axes (use 'hash')")
+    if period and (len(period) != np.shape(position)[1]
+                   or min(_periodic_cells(period, r_search + skin)[a]
+                          for a in range(len(period)) if period[a]) < 3):
+        raise ValueError(f"neighbors: periodic box {period} needs one length per axis and at "
+                         f"least 3 cells of r_search + skin = {r_search + skin:.4g} along each "
+                         "periodic axis")
     if backend == "jax_md":
         return _allocate_jax_md(position, active, r_search, skin, capacity_factor, min_capacity)
     position = jnp.asarray(position)
@@ -411,10 +468,10 @@ def allocate(position, active, r_search, skin, capacity_factor=1.5, backend="has
     n_active = max(int(np.sum(np.asarray(active))), 1)
     table = 1 << max(4, math.ceil(math.log2(8 * n_active)))
     # exact measurement with generous capacities, then spare room on top
-    hashes = np.asarray(_hash(_cells(position, cutoff), table))[np.asarray(active)]
+    hashes = np.asarray(_hash(_cells(position, cutoff, period), table))[np.asarray(active)]
     probe_b = int(np.max(np.bincount(hashes, minlength=1)))
     mc, mt, mb = (int(v) for v in _counts_jit(position, active, cutoff, float(r_search),
-                                               probe_b, table))  # mt: the compacted lists
+                                               probe_b, table, period))  # mt: the compacted lists
     cap = max(4, math.ceil(mc * capacity_factor))
     bcap = max(4, math.ceil(mb * capacity_factor))
     tcap = max(4, math.ceil(mt * capacity_factor))
@@ -426,17 +483,19 @@ def allocate(position, active, r_search, skin, capacity_factor=1.5, backend="has
         rebuilds=jnp.asarray(0, jnp.int32), max_count=jnp.asarray(0, jnp.int32),
         max_bucket=jnp.asarray(0, jnp.int32), cutoff=cutoff, skin=float(skin), capacity=cap,
         bucket_capacity=bcap, table_size=table, tight_capacity=min(tcap, cap), backend=backend,
-        origin=jnp.zeros(d, position.dtype), md=None, box_size=(), factor=capacity_factor)
+        origin=jnp.zeros(d, position.dtype), md=None, box_size=(), factor=capacity_factor,
+        period=period)
     return jax.jit(_rebuild)(nbrs, position, active)
 
 
-def _tight_count(idx, position, r_search):
+def _tight_count(idx, position, r_search, period=()):
     """Largest number of neighbours within r_search (no skin) in a built list."""
     n = position.shape[0]
     jj = np.asarray(idx)
     valid = jj < n
     pos = np.asarray(position)
-    dist = np.linalg.norm(pos[np.where(valid, jj, 0)] - pos[:, None, :], axis=-1)
+    rij = displacement(jnp.asarray(pos[np.where(valid, jj, 0)]), jnp.asarray(pos[:, None, :]), period)
+    dist = np.linalg.norm(np.asarray(rij), axis=-1)
     return int(np.max(np.sum(valid & (dist < r_search), axis=1), initial=0))
 
 
@@ -489,7 +548,7 @@ def grow(nbrs: NeighborList, position, active, factor=1.5, tight=None) -> Neighb
     if tight is None or not (over_c or over_b or tight):
         over_c = over_b = tight = True
     return allocate(position, active, nbrs.cutoff - nbrs.skin, nbrs.skin, backend=nbrs.backend,
-                    min_capacity=(math.ceil(max(seen_c, nbrs.capacity) * factor) if over_c
+                    period=nbrs.period, min_capacity=(math.ceil(max(seen_c, nbrs.capacity) * factor) if over_c
                                   else nbrs.capacity,
                                   math.ceil(max(seen_b, nbrs.bucket_capacity) * factor) if over_b
                                   else nbrs.bucket_capacity,

@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .kernels import Kernel
+from .neighbors import minimum_image
 from .surface import smoothstep
 
 
@@ -35,14 +36,23 @@ def take(values, idx):
     return jnp.stack([values[:, a][idx] for a in range(values.shape[1])], axis=-1)
 
 
-def pairs(position, idx, active, far) -> Pairs:
-    """Pair geometry for neighbour indices ``idx``; ``far`` is any length beyond every radius."""
+def _components(position, jj, period=()):
+    """The components of r_ij = x_j - x_i on the slots ``jj``, gathered one at a time, each the
+    minimum image along a periodic axis (``neighbors.minimum_image``)."""
+    per = tuple(period) + (0.0,) * (position.shape[1] - len(period))
+    return [minimum_image(position[:, a][jj] - position[:, a][:, None], per[a])
+            for a in range(position.shape[1])]
+
+
+def pairs(position, idx, active, far, period=()) -> Pairs:
+    """Pair geometry for neighbour indices ``idx``; ``far`` is any length beyond every radius;
+    ``period`` (per axis L or 0): r_ij is the minimum image along the periodic axes."""
     n = position.shape[0]
     valid = idx < n
     jj = jnp.where(valid, idx, 0)
     valid = valid & active[jj] & active[:, None]
     # one component at a time, stacked once: (N, K, d) is materialised only as the result
-    comp = [position[:, a][jj] - position[:, a][:, None] for a in range(position.shape[1])]
+    comp = _components(position, jj, period)
     r2 = sum(c * c for c in comp)
     # sqrt of a tiny floor: finite value and derivative for coincident particles
     r = jnp.sqrt(jnp.maximum(r2, jnp.finfo(position.dtype).tiny))
@@ -51,7 +61,7 @@ def pairs(position, idx, active, far) -> Pairs:
     return Pairs(j=jj, rij=rij, r=r, valid=valid)
 
 
-def compact(position, idx, active, radius, capacity, far):
+def compact(position, idx, active, radius, capacity, far, period=()):
     """Pairs of the neighbours closer than ``radius``, packed into ``capacity`` slots per particle.
 
     The skin list ``idx`` is built for r_search + skin; the step's operators (above all the CG
@@ -65,7 +75,7 @@ def compact(position, idx, active, radius, capacity, far):
     jj = jnp.where(valid, idx, 0)
     # |r_ij| on the skin list from scalar gathers, the same rounding as ``pairs`` but never the
     # (N, K, d) pair vectors (the step's largest temporary in 3D)
-    r2 = sum((position[:, a][jj] - position[:, a][:, None]) ** 2 for a in range(position.shape[1]))
+    r2 = sum(c * c for c in _components(position, jj, period))
     r = jnp.sqrt(jnp.maximum(r2, jnp.finfo(position.dtype).tiny))
     keep = valid & active[jj] & active[:, None] & (r < radius)
     rank = jnp.cumsum(keep, axis=1, dtype=jnp.int32) - 1
@@ -75,7 +85,7 @@ def compact(position, idx, active, radius, capacity, far):
     tight = jnp.full((n * capacity,), n, jnp.int32).at[lin.reshape(-1)].set(
         jnp.where(keep, idx, n).reshape(-1).astype(jnp.int32), mode="drop",
         unique_indices=True).reshape(n, capacity)
-    return pairs(position, tight, active, far), jnp.max(counts) > capacity
+    return pairs(position, tight, active, far, period), jnp.max(counts) > capacity
 
 
 def gather(values, p: Pairs):
