@@ -131,9 +131,10 @@ def expected_steps(t_end, dt, interval):
     k interval (driver.simulate: each interval takes ceil(interval/dt) steps), snapshots at
     t = 0 and the output times."""
     n_int = min(math.floor(t_end / interval * (1 + 1e-12)), 10 ** 15)
-    per = math.ceil(min(interval, t_end) / dt - 1e-9)
+    per = math.ceil(min(min(interval, t_end) / dt, 1e18) - 1e-9)
     rest = max(t_end - n_int * interval, 0.0)
-    return int(n_int * per + math.ceil(rest / dt - 1e-9)), int(n_int + 1)
+    steps = min(n_int * per + math.ceil(min(rest / dt, 1e18) - 1e-9), 10 ** 18)   # counts, not sizes
+    return int(steps), int(n_int + 1)
 
 
 def gb(n) -> str:
