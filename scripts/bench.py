@@ -4,6 +4,11 @@ particle-steps/s, CG iterations per step, compile time and peak memory.  Each ca
 own process (clean peak RSS).  Prints a markdown table; targets in docs/benchmarks.md.
 
     .venv/bin/python scripts/bench.py [--quick] [--paper]
+    .venv/bin/python scripts/bench.py --scaling [--sizes 0.05,0.025,0.0125] [--set key=value ...]
+
+--scaling runs swirl3d Case 4 in float64 at l0 = 0.05, 0.025, 0.0125 (9,261 / 68,921 / 531,441
+particles, a few steps each, see SCALING) and prints us per particle-step, CG iterations per step,
+peak RSS, and the memory slope per particle between consecutive sizes (issue 15).
 
 --paper runs every case a second time, alternated, with the paper's free surface and switches
 (mpsjax.surface.PAPER_SETTINGS, no 'shifting') and adds the ms/step ratio of the two.
@@ -23,6 +28,9 @@ CASES = [
     ("hydrostatic2d", ["time.t_end=0.2"]),
     ("dambreak2d", ["time.t_end=0.2"]),
 ]
+
+# (spacing, t_end): a few steps each (dt = 0.2 l0 / 5 m/s)
+SCALING = [(0.05, 0.02), (0.025, 0.01), (0.0125, 0.001)]
 
 CHILD = r"""
 import json, resource, sys, time
@@ -45,24 +53,63 @@ print("RESULT " + json.dumps(s))
 """
 
 
+def _child(root, scene, variant, ov):
+    """One case in its own process: its summary (with peak RSS), or None if it failed."""
+    p = subprocess.run([sys.executable, "-c", CHILD, scene, variant, *ov], cwd=root,
+                       capture_output=True, text=True)
+    line = [l for l in p.stdout.splitlines() if l.startswith("RESULT ")]
+    if not line:
+        print(f"{scene} ({variant}, {' '.join(ov)}): failed (rc {p.returncode})\n"
+              f"{p.stderr[-2000:]}", file=sys.stderr)
+        return None
+    return json.loads(line[0][7:])
+
+
+def scaling(root, spacings, extra):
+    """swirl3d Case 4, float64, at each spacing: the table of issue 15 (memory and linear cost)."""
+    t_end = dict(SCALING)
+    print("| l0 | particles | steps | status | us/particle-step | CG it/step | peak RSS MB "
+          "| RSS slope kB/particle | compile s |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    prev = None
+    for l0 in spacings:
+        ov = ["scheme=MPS-HS-HL-ECS-GC-BK-AC", "precision=float64", f"particles.spacing={l0}",
+              f"time.t_end={t_end.get(l0, 0.02 * l0 / 0.05)}", *extra]
+        s = _child(root, "swirl3d", "default", ov)
+        if s is None:
+            print(f"| {l0} | - | - | failed | - | - | - | - | - |", flush=True)
+            continue
+        n, steps = s["n_particles"], max(s["steps"], 1)
+        us = 1e6 * s["wall_time_s"] / (steps * n)
+        slope = "-" if prev is None else \
+            f"{1e3 * (s['peak_rss_mb'] - prev[1]) * 1.048576 / (n - prev[0]):.2f}"
+        print(f"| {l0} | {n} | {s['steps']} | {s['status']} | {us:.1f} "
+              f"| {s['cg_iterations_mean']:.1f} | {s['peak_rss_mb']:.0f} | {slope} "
+              f"| {s['compile_time_s']:.1f} |", flush=True)
+        prev = (n, s["peak_rss_mb"])
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="shorter runs")
     ap.add_argument("--paper", action="store_true", help="also the paper's free surface, alternated")
+    ap.add_argument("--scaling", action="store_true", help="swirl3d at three sizes (issue 15)")
+    ap.add_argument("--sizes", default=",".join(str(l0) for l0, _ in SCALING),
+                    help="--scaling: comma-separated spacings l0")
+    ap.add_argument("--set", action="append", default=[], help="--scaling: extra key=value")
     args = ap.parse_args()
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    if args.scaling:
+        scaling(root, [float(v) for v in args.sizes.split(",")], args.set)
+        return
     rows = []
     for scene, ov in CASES:
         if args.quick:
             ov = [o if not o.startswith("time.t_end") else "time.t_end=0.02" for o in ov]
         for variant in (["default", "paper"] if args.paper else ["default"]):
-            p = subprocess.run([sys.executable, "-c", CHILD, scene, variant, *ov], cwd=root,
-                               capture_output=True, text=True)
-            line = [l for l in p.stdout.splitlines() if l.startswith("RESULT ")]
-            if not line:
-                print(f"{scene} ({variant}): failed\n{p.stderr[-2000:]}", file=sys.stderr)
+            s = _child(root, scene, variant, ov)
+            if s is None:
                 continue
-            s = json.loads(line[0][7:])
             s["variant"] = variant
             rows.append(s)
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, {platform.platform()}, "

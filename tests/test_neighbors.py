@@ -191,3 +191,23 @@ def test_affine_stretch_keeps_the_list_valid_while_sigma_min_allows(rng):
     z = x @ np.diag([2.0, 1 / 2.0]).T                      # rows 4 apart (0.4) now 0.2 apart
     assert _missing(nb, z) and not bool(neighbors.still_valid(nb, z, act))
     assert int(neighbors.update(nb, jnp.asarray(z), act).rebuilds) == int(nb.rebuilds) + 1
+
+
+def test_blocked_build_is_exact_and_its_temporaries_do_not_grow_with_n(rng, monkeypatch):
+    """The cell-list build evaluates its candidates block by block (neighbors._map_blocks): with
+    blocks of 64 particles (and a padded last block) the list is still exactly the brute-force
+    one, and the XLA temporaries of a build at 8x the particles grow far less than 8x (they were
+    (N, 3^d, B) candidate buffers: ~25 kB per particle in swirl3d, issue 15)."""
+    monkeypatch.setattr(neighbors, "BLOCK_ENTRIES", 1)      # -> the 64-particle minimum
+    x = lattice(7, 3, 0.1) + rng.normal(scale=0.02, size=(343, 3))
+    act = rng.random(343) > 0.1
+    nb = neighbors.allocate(x, act, 0.21, 0.05)
+    _check(nb, x, act)
+
+    def temp(k):
+        pts = jnp.asarray(lattice(k, 2, 0.1))
+        f = jax.jit(neighbors._build_hash, static_argnums=(2, 3, 4, 5))
+        lowered = f.lower(pts, jnp.ones(len(pts), bool), 0.26, 12, 12, 1 << 12)
+        return lowered.compile().memory_analysis().temp_size_in_bytes
+
+    assert temp(48) < 3 * temp(16)      # 2304 vs 256 particles: 9x
