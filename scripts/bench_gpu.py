@@ -59,8 +59,9 @@ def _memory_per_particle(n):
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / n, "process RSS"
 
 
-def measure(scene, spacing, precision, steps):
-    """One case in this process: a dict of the printed columns."""
+def measure(scene, spacing, precision, steps, loop=True):
+    """One case in this process: a dict of the printed columns (``loop=False``: without the
+    driver's loop, whose columns are then None)."""
     import jax
     import mpsjax
     from mpsjax import neighbors
@@ -81,18 +82,19 @@ def measure(scene, spacing, precision, steps):
         p, s, i, dt, nb.tight_capacity)[0].pressure)
     t_step = _timed(full, b.params, st, nb.idx)
     t_rest = _timed(no_cg, b.params, st, nb.idx)
-    # the driver's loop: about ``steps`` steps of the initial Courant dt
-    b.limits = dataclasses.replace(b.limits, t_end=steps * dt)
-    r = mpsjax.simulate(b)
-    s = summary(b, r)
-    n = s["n_particles"]
-    mem, source = _memory_per_particle(n)
-    return dict(scene=scene, precision=precision, particles=n, spacing=spacing,
-                device=str(jax.devices()[0].device_kind), status=s["status"], steps=s["steps"],
-                particle_steps_per_s=n * s["steps"] / max(s["wall_time_s"], 1e-12),
-                ms_neighbours=1e3 * t_nbr, ms_step=1e3 * t_step,
-                ms_solve=1e3 * max(t_step - t_rest, 0.0), cg_iterations=s["cg_iterations_mean"],
-                compile_s=s["compile_time_s"], bytes_per_particle=mem, memory_source=source)
+    n = int(st.active.sum())
+    out = dict(scene=scene, precision=precision, particles=n, spacing=spacing,
+               device=str(jax.devices()[0].device_kind), ms_neighbours=1e3 * t_nbr,
+               ms_step=1e3 * t_step, ms_solve=1e3 * max(t_step - t_rest, 0.0), status=None,
+               steps=None, particle_steps_per_s=None, cg_iterations=None, compile_s=None)
+    if loop:   # the driver's loop: about ``steps`` steps of the initial Courant dt
+        b.limits = dataclasses.replace(b.limits, t_end=steps * dt)
+        s = summary(b, mpsjax.simulate(b))
+        out.update(status=s["status"], steps=s["steps"], cg_iterations=s["cg_iterations_mean"],
+                   particle_steps_per_s=n * s["steps"] / max(s["wall_time_s"], 1e-12),
+                   compile_s=s["compile_time_s"])
+    out["bytes_per_particle"], out["memory_source"] = _memory_per_particle(n)
+    return out
 
 
 def main():
