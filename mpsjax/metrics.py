@@ -125,3 +125,26 @@ def elliptical_drop_error(t, semi_major, semi_minor, radius=1.0, strain_rate=100
     (references.elliptical_drop)."""
     a, b = elliptical_drop(float(t), radius, strain_rate)
     return abs(float(semi_major) - a) / a, abs(float(semi_minor) - b) / b
+
+
+def oscillation(t, y, hysteresis=0.2):
+    """(period, amplitudes) of a (damped) oscillation y(t) about its median: the crossings of
+    y - median(y) (linear interpolation between samples; a crossing counts only after y has
+    been beyond +-hysteresis x the first swing since the previous one, so sampling noise near
+    zero does not add crossings); period = 2 x the mean time between successive crossings;
+    amplitudes = max |y - median| over each half cycle (from the start to the first crossing,
+    then between crossings, then to the end).  Needs at least two crossings."""
+    t, y = np.asarray(t, float), np.asarray(y, float)
+    z = y - np.median(y)
+    h = hysteresis * np.max(np.abs(z[: max(len(z) // 4, 1)]))
+    crossings, armed, side = [], False, (1.0 if z[0] >= 0 else -1.0)
+    for k in range(1, len(z)):
+        armed = armed or side * z[k - 1] > h
+        if armed and side * z[k] <= 0 < side * z[k - 1]:
+            crossings.append(t[k - 1] + (t[k] - t[k - 1]) * z[k - 1] / (z[k - 1] - z[k]))
+            armed, side = False, -side
+    if len(crossings) < 2:
+        raise ValueError(f"oscillation: {len(crossings)} crossing(s) of the median, need >= 2")
+    edges = [t[0], *crossings, t[-1]]
+    amps = [np.max(np.abs(z[(t >= a) & (t <= b)])) for a, b in zip(edges[:-1], edges[1:])]
+    return 2 * float(np.mean(np.diff(crossings))), np.asarray(amps)

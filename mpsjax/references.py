@@ -29,6 +29,21 @@ def elliptical_drop(t, radius=1.0, strain_rate=100.0, steps=20000):
     return float(y[0]), float(y[1])
 
 
+def laplace_jump(sigma, radius, dim):
+    """Young-Laplace pressure jump of a resting drop, p_in - p_out = sigma (d - 1)/R: sigma/R for a
+    2D (cylindrical) drop, 2 sigma/R for a sphere (Landau & Lifshitz, Fluid Mechanics, sec. 61)."""
+    return sigma * (dim - 1) / radius
+
+
+def drop_oscillation_omega(sigma, density, radius, dim, mode=2):
+    """Angular frequency of the small inviscid shape oscillation of mode n of a drop in vacuum:
+    2D omega^2 = n (n^2 - 1) sigma/(rho R^3) (Rayleigh 1879, a liquid cylinder's planar modes);
+    3D omega^2 = n (n - 1)(n + 2) sigma/(rho R^3) (Rayleigh 1879; Lamb, Hydrodynamics, sec. 275)."""
+    n = mode
+    f = n * (n * n - 1) if dim == 2 else n * (n - 1) * (n + 2)
+    return float(np.sqrt(f * sigma / (density * radius ** 3)))
+
+
 def swirl_initial_pressure(x, y, length, omega, density, terms=200):
     """Initial pressure of the swirling square (method notes): solves lap p = 2 rho omega^2 in the
     square with p = 0 on its boundary (double sine series over odd m, n)."""

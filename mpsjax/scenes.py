@@ -23,7 +23,7 @@ from .coupling import CouplingConfig, liquid_fraction
 from .effects import STRUCTURAL
 from .errors import ConfigError
 from .inflow import Nozzle
-from .references import elliptical_drop
+from .references import drop_oscillation_omega, elliptical_drop, laplace_jump
 from .state import DUMMY, FLUID, WALL, State
 
 
@@ -204,6 +204,81 @@ def build_drop(cfg, scene: Scene):
               "semi_minor": lambda s, n0, idx: _semi_axes(s, n0)[1]}
     return SceneData(pos, vel, np.full(len(pos), FLUID), A * R, cfg["fluid"]["density"] * (A * R) ** 2,
                      probes, {"semi_major_end": a, "semi_minor_end": b})
+
+
+def _capillary(cfg, scene: Scene, n):
+    """(sigma, rho, R, l0) of a capillary drop scene of n particles: R the radius of the circle /
+    sphere of the drop's volume n l0^d (it keeps its volume as it relaxes)."""
+    sigma, rho = cfg["fluid"]["surface_tension"], cfg["fluid"]["density"]
+    if not sigma > 0:
+        raise ConfigError(f"fluid.surface_tension: scene {scene.name} needs sigma > 0, got {sigma!r}")
+    l0 = scene.setting(cfg, "particles.spacing")
+    unit = math.pi if scene.dim == 2 else 4 * math.pi / 3
+    return sigma, rho, (n / unit) ** (1 / scene.dim) * l0, l0
+
+
+def _fluid_centroid(s):
+    m = (s.active & (s.kind == FLUID)).astype(s.position.dtype)
+    return jnp.sum(s.position * m[:, None], 0) / jnp.sum(m), m
+
+
+def build_drop_relax(cfg, scene: Scene):
+    """Resting capillary drop (``drop_relax2d``, ``drop_relax3d``): a square / cube of side L at
+    rest relaxes to a circle / sphere.  Probes: ``p_centre``, the mean pressure of the fluid
+    particles within R/2 of the centroid (the jump against p = 0 outside: Young-Laplace
+    sigma (d - 1)/R, ``references.laplace_jump``), and ``u_spurious``, the largest particle
+    speed in units of the capillary velocity sqrt(sigma/(rho R)) (the spurious currents)."""
+    d, L = scene.dim, scene.geom(cfg)["length"]
+    l0 = scene.setting(cfg, "particles.spacing")
+    pos = lattice([-L / 2] * d, [L / 2] * d, l0)
+    sigma, rho, R, l0 = _capillary(cfg, scene, len(pos))
+    u_cap = math.sqrt(sigma / (rho * R))
+
+    def p_centre(s, n0, idx):
+        c, m = _fluid_centroid(s)
+        near = m * (jnp.sum((s.position - c) ** 2, axis=1) < (R / 2) ** 2)
+        return jnp.sum(s.pressure * near) / jnp.maximum(jnp.sum(near), 1.0)
+
+    def u_spurious(s, n0, idx):
+        _, m = _fluid_centroid(s)
+        return jnp.sqrt(jnp.max(jnp.sum(s.velocity ** 2, axis=1) * m)) / u_cap
+
+    exact = {"p_centre": laplace_jump(sigma, R, d), "radius": R, "capillary_velocity": u_cap}
+    # divergence thresholds: the capillary speed and Laplace pressure at the particle scale
+    return SceneData(pos, np.zeros_like(pos), np.full(len(pos), FLUID),
+                     math.sqrt(sigma / (rho * l0)), sigma * (d - 1) / l0,
+                     {"p_centre": p_centre, "u_spurious": u_spurious}, exact)
+
+
+def build_oscillating_drop(cfg, scene: Scene):
+    """Oscillating 2D drop (``oscillating_drop2d``): a lattice disc of radius ~R stretched, at
+    rest, to the ellipse x (1 + eps), y/(1 + eps) of the same area (r = R (1 + eps cos 2 theta)
+    + O(eps^2): a mode-2 deformation).  Probe ``semi_major``: the semi-axis along the initial
+    major axis x from the second moment, 2 sqrt(<(x - x_c)^2>) (exact for a uniform ellipse)
+    over the particles within 2 R of the centroid,
+    which oscillates as R (1 + eps cos omega t) with omega of ``references.drop_oscillation_omega``."""
+    g = scene.geom(cfg)
+    l0 = scene.setting(cfg, "particles.spacing")
+    m = int(math.ceil(g["radius"] / l0))
+    pts = lattice([-m * l0] * 2, [m * l0] * 2, l0)
+    # the lattice points within R - l0/2: their cells fill about the disc of radius R, and no
+    # point sticks out with a single lattice neighbour (such nubs at (+-R, 0) of the disc r <= R
+    # were thrown off)
+    pos = pts[np.linalg.norm(pts, axis=1) <= g["radius"] - 0.5 * l0 + 1e-9 * l0]
+    sigma, rho, R, l0 = _capillary(cfg, scene, len(pos))
+    pos = pos * np.array([1 + g["amplitude"], 1 / (1 + g["amplitude"])])
+
+    def semi_major(s, n0, idx):
+        c, w = _fluid_centroid(s)
+        # the drop's body: particles thrown off (beyond 2 R) would dominate the second moment
+        w = w * (jnp.sum((s.position - c) ** 2, axis=1) < (2 * R) ** 2)
+        c = jnp.sum(s.position[:, 0] * w) / jnp.sum(w)
+        return 2 * jnp.sqrt(jnp.sum((s.position[:, 0] - c) ** 2 * w) / jnp.sum(w))
+
+    omega = drop_oscillation_omega(sigma, rho, R, 2)
+    exact = {"period": 2 * math.pi / omega, "radius": R, "semi_major_initial": R * (1 + g["amplitude"])}
+    return SceneData(pos, np.zeros_like(pos), np.full(len(pos), FLUID),
+                     math.sqrt(sigma / (rho * l0)), sigma / l0, {"semi_major": semi_major}, exact)
 
 
 # dam-break `front` probe: fluid neighbours within r_e a particle needs to count as the body's
@@ -420,6 +495,18 @@ SCENES = {
                {"radius": 1.0, "strain_rate": 100.0},
                {"particles.spacing": 0.025, "time.t_end": 0.0076, "time.dt_max": 1e-4,
                 "gravity": [0.0, 0.0]}, [], build_drop),
+        _scene("drop_relax2d", 2, "square of water, L = 12 mm, relaxing to a circle under surface tension",
+               {"length": 0.012},
+               {"particles.spacing": 1e-3, "time.t_end": 0.2, "time.dt_max": 2e-4,
+                "gravity": [0.0, 0.0]}, ["viscosity", "surface_tension"], build_drop_relax),
+        _scene("drop_relax3d", 3, "cube of water, L = 8 mm, relaxing to a sphere under surface tension",
+               {"length": 0.008},
+               {"particles.spacing": 1e-3, "time.t_end": 0.2, "time.dt_max": 2e-4,
+                "gravity": [0.0, 0.0, 0.0]}, ["viscosity", "surface_tension"], build_drop_relax),
+        _scene("oscillating_drop2d", 2, "2D water drop, R = 8 mm, mode-2 shape oscillation (Rayleigh)",
+               {"radius": 0.008, "amplitude": 0.05},
+               {"particles.spacing": 1e-3, "time.t_end": 0.5, "time.dt_max": 2e-4,
+                "gravity": [0.0, 0.0]}, ["viscosity", "surface_tension"], build_oscillating_drop),
         _scene("hydrostatic2d", 2, "still water in a tank, H = 0.2 m (paper sec. 4.1.3)",
                {"width": 0.2, "depth": 0.2},
                {"particles.spacing": 0.005, "time.t_end": 1.0, "time.dt_max": 1e-3,

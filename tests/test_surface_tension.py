@@ -13,6 +13,8 @@ import mpsjax
 from mpsjax import neighbors, pressure, surface_tension
 from mpsjax import operators as op
 from mpsjax.config import ConfigError
+from mpsjax.metrics import oscillation
+from mpsjax.references import drop_oscillation_omega, laplace_jump
 from mpsjax.state import FLUID, make_state
 
 L0 = 1e-3
@@ -181,3 +183,35 @@ def test_curvature_of_a_lattice_ball_3d():
     r_eff = (3 * len(x) / (4 * math.pi)) ** (1 / 3) * L0
     assert abs(kappa[surf].mean() * r_eff / 2 - 1) < 0.10
     assert np.all(kappa[surf] > 0)
+
+
+# --- the capillary drop scenes (issue 16): Young-Laplace and Rayleigh ------------------------
+
+def _scene_run(name, *overrides):
+    b = mpsjax.build(mpsjax.load_config(f"configs/{name}.yaml", overrides=list(overrides)))
+    res = mpsjax.simulate(b)
+    assert res.status == "completed", res.reason
+    return b, res.rows
+
+
+def _late_jump_error(b, rows, window=0.25):
+    """p_centre averaged over the last ``window`` of the run, relative to Young-Laplace."""
+    t = rows["time"]
+    return rows["p_centre"][t >= t[-1] * (1 - window)].mean() / b.scene.exact["p_centre"] - 1
+
+
+def test_references_laplace_and_rayleigh():
+    """Young-Laplace sigma (d-1)/R and Rayleigh's omega^2 = n(n^2-1) sigma/(rho R^3) (2D),
+    n(n-1)(n+2) sigma/(rho R^3) (3D) at hand-computed values."""
+    assert laplace_jump(0.07, 0.01, 2) == pytest.approx(7.0)
+    assert laplace_jump(0.07, 0.01, 3) == pytest.approx(14.0)
+    assert drop_oscillation_omega(0.06, 1000.0, 0.01, 2) ** 2 == pytest.approx(360.0)
+    assert drop_oscillation_omega(0.06, 1000.0, 0.01, 3) ** 2 == pytest.approx(480.0)
+    assert drop_oscillation_omega(0.06, 1000.0, 0.01, 3, mode=3) ** 2 == pytest.approx(1800.0)
+
+
+def test_drop_scene_needs_sigma():
+    with pytest.raises(ConfigError, match="needs sigma > 0"):
+        mpsjax.build(mpsjax.load_config("configs/drop_relax2d.yaml",
+                                        overrides=["fluid.surface_tension=0.0",
+                                                   "effects=[viscosity]"]))
