@@ -6,7 +6,7 @@ precision: float64
 effects: [viscosity, surface_tension]
 fluid:
   density: 1000.0
-  viscosity: 1.0e-4                   # 100 x water: viscous decay rate 4 nu/R^2 = 7 /s (1e-5: unstable)
+  viscosity: 1.0e-4                   # 100 x water: viscous decay rate 4 nu/R^2 = 7 /s
   surface_tension: 0.0728
 particles:
   spacing: 1.0e-3

@@ -105,26 +105,6 @@ def _surface_spread(state):
     return (r[s].max() - r[s].min()) / r[s].mean()
 
 
-def test_square_drop_becomes_round_with_laplace_pressure():
-    """A 12 x 12 square drop (sigma = 0.0728 N/m, l0 = 1 mm) becomes round and its interior
-    pressure, averaged over 0.075-0.15 s, is sigma/R (R = sqrt(area/pi)) within 10 %
-    (measured: 1.017 sigma/R, and 1.011 for a 16 x 16 drop to 0.4 s)."""
-    b = mpsjax.build(_config(["time.t_end=0.15"]))
-    b.limits = dataclasses.replace(b.limits, pressure_max=1e3, velocity_max=5.0)
-    spread0 = _surface_spread(b.state.replace(flag=jnp.asarray(
-        np.where(np.max(np.abs(np.asarray(b.state.position)), axis=1) > 5 * L0, 0, -1))))
-    res = mpsjax.simulate(b)
-    assert res.status == "completed", res.reason
-    n = int(jnp.sum(b.state.active))
-    r_drop = math.sqrt(n / math.pi) * L0
-    t, pc = res.rows["time"], res.rows["p_centre"]
-    late = t > 0.075
-    ratio = pc[late].mean() / (SIGMA / r_drop)
-    assert abs(ratio - 1) < 0.10, ratio
-    spread = _surface_spread(res.state)
-    assert spread0 > 0.3 and spread < 0.15, (spread0, spread)
-
-
 def test_zero_sigma_changes_nothing_and_absent_effect_is_not_traced():
     """With sigma = 0 the effect's step equals the plain step (the hook with zero Dirichlet
     values); without the effect the traced program has no trace of it (fewer equations, no
@@ -191,7 +171,7 @@ def _scene_run(name, *overrides):
     b = mpsjax.build(mpsjax.load_config(f"configs/{name}.yaml", overrides=list(overrides)))
     res = mpsjax.simulate(b)
     assert res.status == "completed", res.reason
-    return b, res.rows
+    return b, res.rows, res.state
 
 
 def _late_jump_error(b, rows, window=0.25):
@@ -215,3 +195,54 @@ def test_drop_scene_needs_sigma():
         mpsjax.build(mpsjax.load_config("configs/drop_relax2d.yaml",
                                         overrides=["fluid.surface_tension=0.0",
                                                    "effects=[viscosity]"]))
+
+
+@pytest.fixture(scope="module")
+def resting_drops_2d():
+    """drop_relax2d at l0 = 1 mm and 0.75 mm (169 and 289 particles) to 0.12 s."""
+    return [_scene_run("drop_relax2d", f"particles.spacing={l0}", "time.t_end=0.12")
+            for l0 in (1e-3, 7.5e-4)]
+
+
+def test_resting_drop_2d_young_laplace(resting_drops_2d):
+    """The square becomes round and its centre pressure over the last quarter of the run is
+    sigma/R within 5 % at both resolutions, the error smaller at the finer one; the spurious
+    currents at the end are below 0.05 sqrt(sigma/(rho R))."""
+    errs = [_late_jump_error(b, rows) for b, rows, _ in resting_drops_2d]
+    assert all(abs(e) < 0.05 for e in errs) and abs(errs[1]) < abs(errs[0]), errs
+    for b, rows, end in resting_drops_2d:
+        assert rows["u_spurious"][-1] < 0.05, rows["u_spurious"][-1]
+        assert _surface_spread(end) < 0.15
+    b, _, _ = resting_drops_2d[0]
+    assert _surface_spread(b.state.replace(flag=jnp.asarray(np.where(np.max(np.abs(np.asarray(
+        b.state.position)), axis=1) > 5 * L0, 0, -1)))) > 0.3      # the square's outer ring
+
+
+def test_resting_drop_3d_young_laplace():
+    """A 9^3 cube (l0 = 1 mm) relaxes to a sphere whose centre pressure over 0.045-0.06 s is
+    2 sigma/R within 5 % (scripts/drops.py runs it to 0.15 s at two resolutions)."""
+    b, rows, _ = _scene_run("drop_relax3d", "time.t_end=0.06")
+    err = _late_jump_error(b, rows)
+    assert abs(err) < 0.05, err
+
+
+@pytest.fixture(scope="module")
+def oscillating_drop():
+    """oscillating_drop2d (177 particles, R = 7.5 l0) for 0.25 s, about 1.3 periods."""
+    b, rows, _ = _scene_run("oscillating_drop2d", "time.t_end=0.25", "time.dt_max=8e-4")
+    return b, oscillation(rows["time"], rows["semi_major"])
+
+
+def test_oscillating_drop_amplitude_decays(oscillating_drop):
+    """The mode-2 oscillation of semi_major decays every half cycle and never grows."""
+    _, (_, amps) = oscillating_drop
+    assert len(amps) >= 3 and np.all(np.diff(amps) < 0), amps
+
+
+@pytest.mark.xfail(strict=True, reason="issue 16 criterion not met: the Dirichlet sigma kappa "
+                   "model oscillates too fast (period -11 % at R = 7.5 l0, -21 % at 10.7 l0; "
+                   "docs/two_phase.md)")
+def test_oscillating_drop_period_rayleigh(oscillating_drop):
+    """The period of semi_major is Rayleigh's 2 pi/omega, omega^2 = 6 sigma/(rho R^3), within 10 %."""
+    b, (period, _) = oscillating_drop
+    assert abs(period / b.scene.exact["period"] - 1) < 0.10, period / b.scene.exact["period"]
