@@ -1,6 +1,6 @@
 """Surface tension as the Laplace pressure sigma kappa on the free surface (mpsjax.surface_tension):
-the non-zero Dirichlet hook of the PPE, the particle curvature, the square drop that becomes
-round with interior pressure sigma/R, and that the effect is traced only when asked for."""
+the non-zero Dirichlet hook of the PPE, the particle curvature, that the effect is traced only
+when asked for, and the capillary drop scenes against Young-Laplace and Rayleigh (issue 16)."""
 import dataclasses
 import math
 
@@ -239,9 +239,9 @@ def test_oscillating_drop_amplitude_decays(oscillating_drop):
     assert len(amps) >= 3 and np.all(np.diff(amps) < 0), amps
 
 
-@pytest.mark.xfail(strict=True, reason="issue 16 criterion not met: the Dirichlet sigma kappa "
-                   "model oscillates too fast (period -11 % at R = 7.5 l0, -21 % at 10.7 l0; "
-                   "docs/two_phase.md)")
+@pytest.mark.xfail(strict=True, reason="issue 16 criterion not met: the curvature reads the "
+                   "lattice strain of the mode-2 flow as curvature (c2 x 1.25), so the period is "
+                   "-11 % at R = 7.5 l0, -21 % at 10.7 l0 (docs/two_phase.md)")
 def test_oscillating_drop_period_rayleigh(oscillating_drop):
     """The period of semi_major is Rayleigh's 2 pi/omega, omega^2 = 6 sigma/(rho R^3), within 10 %."""
     b, (period, _) = oscillating_drop
