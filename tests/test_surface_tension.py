@@ -3,6 +3,7 @@ the non-zero Dirichlet hook of the PPE, the particle curvature, that the effect 
 when asked for, and the capillary drop scenes against Young-Laplace and Rayleigh (issue 16)."""
 import dataclasses
 import math
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -17,6 +18,7 @@ from mpsjax.metrics import oscillation
 from mpsjax.references import drop_oscillation_omega, laplace_jump
 from mpsjax.state import FLUID, make_state
 
+ROOT = Path(__file__).resolve().parents[1]
 L0 = 1e-3
 SIGMA = 0.0728
 
@@ -168,7 +170,7 @@ def test_curvature_of_a_lattice_ball_3d():
 # --- the capillary drop scenes (issue 16): Young-Laplace and Rayleigh ------------------------
 
 def _scene_run(name, *overrides):
-    b = mpsjax.build(mpsjax.load_config(f"configs/{name}.yaml", overrides=list(overrides)))
+    b = mpsjax.build(mpsjax.load_config(ROOT / "configs" / f"{name}.yaml", overrides=list(overrides)))
     res = mpsjax.simulate(b)
     assert res.status == "completed", res.reason
     return b, res.rows, res.state
@@ -192,7 +194,7 @@ def test_references_laplace_and_rayleigh():
 
 def test_drop_scene_needs_sigma():
     with pytest.raises(ConfigError, match="needs sigma > 0"):
-        mpsjax.build(mpsjax.load_config("configs/drop_relax2d.yaml",
+        mpsjax.build(mpsjax.load_config(ROOT / "configs" / "drop_relax2d.yaml",
                                         overrides=["fluid.surface_tension=0.0",
                                                    "effects=[viscosity]"]))
 
