@@ -207,6 +207,7 @@ def resting_drops_2d():
             for l0 in (1e-3, 7.5e-4)]
 
 
+@pytest.mark.heavy
 def test_resting_drop_2d_young_laplace(resting_drops_2d):
     """The square becomes round and its centre pressure over the last quarter of the run is
     sigma/R within 5 % at both resolutions, the error smaller at the finer one; the spurious
@@ -221,6 +222,7 @@ def test_resting_drop_2d_young_laplace(resting_drops_2d):
         b.state.position)), axis=1) > 5 * L0, 0, -1)))) > 0.3      # the square's outer ring
 
 
+@pytest.mark.heavy
 def test_resting_drop_3d_young_laplace():
     """A 7^3 cube (343 particles, l0 = 1 mm, R = 4.3 l0) relaxes to a sphere whose centre
     pressure over 0.045-0.06 s is 2 sigma/R within 5 % (measured +1.3 %; scripts/drops.py runs
@@ -237,12 +239,14 @@ def oscillating_drop():
     return b, oscillation(rows["time"], rows["semi_major"])
 
 
+@pytest.mark.heavy
 def test_oscillating_drop_amplitude_decays(oscillating_drop):
     """The mode-2 oscillation of semi_major decays every half cycle and never grows."""
     _, (_, amps) = oscillating_drop
     assert len(amps) >= 3 and np.all(np.diff(amps) < 0), amps
 
 
+@pytest.mark.heavy
 @pytest.mark.xfail(strict=True, reason="issue 16 criterion not met: the curvature reads the "
                    "lattice strain of the mode-2 flow as curvature (c2 x 1.25), so the period is "
                    "-11 % at R = 7.5 l0, -21 % at 10.7 l0 (docs/two_phase.md)")
