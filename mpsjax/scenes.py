@@ -23,7 +23,7 @@ from .coupling import CouplingConfig, liquid_fraction
 from .effects import STRUCTURAL
 from .errors import ConfigError
 from .inflow import Nozzle
-from .references import bessel_i, elliptical_drop
+from .references import bessel_i, drop_oscillation_omega, elliptical_drop, laplace_jump
 from .state import DUMMY, FLUID, WALL, State
 
 
@@ -237,6 +237,81 @@ def build_drop(cfg, scene: Scene):
                      probes, {"semi_major_end": a, "semi_minor_end": b})
 
 
+def _capillary(cfg, scene: Scene, n):
+    """(sigma, rho, R, l0) of a capillary drop scene of n particles: R the radius of the circle /
+    sphere of the drop's volume n l0^d (it keeps its volume as it relaxes)."""
+    sigma, rho = cfg["fluid"]["surface_tension"], cfg["fluid"]["density"]
+    if not sigma > 0:
+        raise ConfigError(f"fluid.surface_tension: scene {scene.name} needs sigma > 0, got {sigma!r}")
+    l0 = scene.setting(cfg, "particles.spacing")
+    unit = math.pi if scene.dim == 2 else 4 * math.pi / 3
+    return sigma, rho, (n / unit) ** (1 / scene.dim) * l0, l0
+
+
+def _fluid_centroid(s):
+    m = (s.active & (s.kind == FLUID)).astype(s.position.dtype)
+    return jnp.sum(s.position * m[:, None], 0) / jnp.sum(m), m
+
+
+def build_drop_relax(cfg, scene: Scene):
+    """Resting capillary drop (``drop_relax2d``, ``drop_relax3d``): a square / cube of side L at
+    rest relaxes to a circle / sphere.  Probes: ``p_centre``, the mean pressure of the fluid
+    particles within R/2 of the centroid (the jump against p = 0 outside: Young-Laplace
+    sigma (d - 1)/R, ``references.laplace_jump``), and ``u_spurious``, the largest particle
+    speed in units of the capillary velocity sqrt(sigma/(rho R)) (the spurious currents)."""
+    d, L = scene.dim, scene.geom(cfg)["length"]
+    l0 = scene.setting(cfg, "particles.spacing")
+    pos = lattice([-L / 2] * d, [L / 2] * d, l0)
+    sigma, rho, R, l0 = _capillary(cfg, scene, len(pos))
+    u_cap = math.sqrt(sigma / (rho * R))
+
+    def p_centre(s, n0, idx):
+        c, m = _fluid_centroid(s)
+        near = m * (jnp.sum((s.position - c) ** 2, axis=1) < (R / 2) ** 2)
+        return jnp.sum(s.pressure * near) / jnp.maximum(jnp.sum(near), 1.0)
+
+    def u_spurious(s, n0, idx):
+        _, m = _fluid_centroid(s)
+        return jnp.sqrt(jnp.max(jnp.sum(s.velocity ** 2, axis=1) * m)) / u_cap
+
+    exact = {"p_centre": laplace_jump(sigma, R, d), "radius": R, "capillary_velocity": u_cap}
+    # divergence thresholds: the capillary speed and Laplace pressure at the particle scale
+    return SceneData(pos, np.zeros_like(pos), np.full(len(pos), FLUID),
+                     math.sqrt(sigma / (rho * l0)), sigma * (d - 1) / l0,
+                     {"p_centre": p_centre, "u_spurious": u_spurious}, exact)
+
+
+def build_oscillating_drop(cfg, scene: Scene):
+    """Oscillating 2D drop (``oscillating_drop2d``): a lattice disc of radius ~R stretched, at
+    rest, to the ellipse x (1 + eps), y/(1 + eps) of the same area (r = R (1 + eps cos 2 theta)
+    + O(eps^2): a mode-2 deformation).  Probe ``semi_major``: the semi-axis along the initial
+    major axis x from the second moment, 2 sqrt(<(x - x_c)^2>) (exact for a uniform ellipse)
+    over the particles within 2 R of the centroid,
+    which oscillates as R (1 + eps cos omega t) with omega of ``references.drop_oscillation_omega``."""
+    g = scene.geom(cfg)
+    l0 = scene.setting(cfg, "particles.spacing")
+    m = int(math.ceil(g["radius"] / l0))
+    pts = lattice([-m * l0] * 2, [m * l0] * 2, l0)
+    # the lattice points within R - l0/2: their cells fill about the disc of radius R, and no
+    # point sticks out with a single lattice neighbour (such nubs at (+-R, 0) of the disc r <= R
+    # were thrown off)
+    pos = pts[np.linalg.norm(pts, axis=1) <= g["radius"] - 0.5 * l0 + 1e-9 * l0]
+    sigma, rho, R, l0 = _capillary(cfg, scene, len(pos))
+    pos = pos * np.array([1 + g["amplitude"], 1 / (1 + g["amplitude"])])
+
+    def semi_major(s, n0, idx):
+        c, w = _fluid_centroid(s)
+        # the drop's body: particles thrown off (beyond 2 R) would dominate the second moment
+        w = w * (jnp.sum((s.position - c) ** 2, axis=1) < (2 * R) ** 2)
+        c = jnp.sum(s.position[:, 0] * w) / jnp.sum(w)
+        return 2 * jnp.sqrt(jnp.sum((s.position[:, 0] - c) ** 2 * w) / jnp.sum(w))
+
+    omega = drop_oscillation_omega(sigma, rho, R, 2)
+    exact = {"period": 2 * math.pi / omega, "radius": R, "semi_major_initial": R * (1 + g["amplitude"])}
+    return SceneData(pos, np.zeros_like(pos), np.full(len(pos), FLUID),
+                     math.sqrt(sigma / (rho * l0)), sigma / l0, {"semi_major": semi_major}, exact)
+
+
 # dam-break `front` probe: fluid neighbours within r_e a particle needs to count as the body's
 # front, and how many of the farthest particles are tested
 FRONT_NEIGHBOURS, FRONT_CANDIDATES = 2, 256
@@ -318,14 +393,31 @@ def size_patch(cfg, scene: Scene) -> SceneSize:
     return SceneSize(n, 0, 0, abs(U))
 
 
+def _disc_count(radius, cut, l0):
+    """Points of the lattice [-m l0, m l0]^2 (m = ceil(radius / l0)) with |x| <= cut, counted
+    row by row (no (N, 2) array)."""
+    m = int(math.ceil(radius / l0))
+    ax = -m * l0 + l0 * np.arange(_axis_count(-m * l0, m * l0, l0))
+    return sum(int(np.count_nonzero(np.hypot(x, ax) <= cut)) for x in ax)
+
+
 def size_drop(cfg, scene: Scene) -> SceneSize:
-    """``build_drop``'s particles: lattice points within R, counted row by row."""
+    """``build_drop``'s particles: lattice points within R."""
     g, l0 = scene.geom(cfg), scene.setting(cfg, "particles.spacing")
     R = g["radius"]
-    m = int(math.ceil(R / l0))
-    ax = -m * l0 + l0 * np.arange(_axis_count(-m * l0, m * l0, l0))
-    n = sum(int(np.count_nonzero(np.hypot(x, ax) <= R * (1 + 1e-12))) for x in ax)
-    return SceneSize(n, 0, 0, abs(g["strain_rate"]) * R)
+    return SceneSize(_disc_count(R, R * (1 + 1e-12), l0), 0, 0, abs(g["strain_rate"]) * R)
+
+
+def size_capillary(cfg, scene: Scene) -> SceneSize:
+    """``build_drop_relax`` / ``build_oscillating_drop``'s particles: the square / cube
+    lattice, or the disc lattice within R - l0/2; speed scale sqrt(sigma / (rho l0))."""
+    g, l0 = scene.geom(cfg), scene.setting(cfg, "particles.spacing")
+    if "length" in g:
+        n = _axis_count(-g["length"] / 2, g["length"] / 2, l0) ** scene.dim
+    else:
+        n = _disc_count(g["radius"], g["radius"] - 0.5 * l0 + 1e-9 * l0, l0)
+    sigma, rho = cfg["fluid"]["surface_tension"], cfg["fluid"]["density"]
+    return SceneSize(n, 0, 0, math.sqrt(max(sigma, 1e-12) / (rho * l0)))
 
 
 def size_tank(cfg, scene: Scene) -> SceneSize:
@@ -627,7 +719,8 @@ def column_probes(a, k, waves, length, hz, vp, n_fluid, re):
 
 
 _SIZERS = {build_patch: size_patch, build_drop: size_drop, build_tank: size_tank,
-           build_jet: size_jet, build_column: size_column}
+           build_jet: size_jet, build_column: size_column, build_drop_relax: size_capillary,
+           build_oscillating_drop: size_capillary}
 
 
 def _scene(name, dim, summary, builder, geometry, effects=(), *, spacing, t_end, dt_max):
@@ -647,6 +740,7 @@ _JET_GEOMETRY = {"width": 5e-4, "velocity": 20.0, "channel_length": 2e-4, "box_l
                  "box_height": 2e-3}
 _JET_EFFECTS = ["viscosity", "surface_tension", "walls", "gas", "inflow"]
 _TANK = ["gravity", "walls"]
+_CAPILLARY = ["viscosity", "surface_tension"]
 _DAMBREAK = {"column_width": 0.2, "column_height": 0.4, "tank_length": 0.8, "tank_height": 0.6}
 
 SCENES = {
@@ -661,6 +755,13 @@ SCENES = {
         _scene("elliptical_drop2d", 2, "elliptical drop, R = 1 m, A = 100/s (Monaghan 1994)",
                build_drop, {"radius": 1.0, "strain_rate": 100.0}, spacing=0.025, t_end=0.0076,
                dt_max=1e-4),
+        _scene("drop_relax2d", 2, "square of water, L = 12 mm, relaxing to a circle under surface tension",
+               build_drop_relax, {"length": 0.012}, _CAPILLARY, spacing=1e-3, t_end=0.2, dt_max=2e-4),
+        _scene("drop_relax3d", 3, "cube of water, L = 8 mm, relaxing to a sphere under surface tension",
+               build_drop_relax, {"length": 0.008}, _CAPILLARY, spacing=1e-3, t_end=0.2, dt_max=2e-4),
+        _scene("oscillating_drop2d", 2, "2D water drop, R = 8 mm, mode-2 shape oscillation (Rayleigh)",
+               build_oscillating_drop, {"radius": 0.008, "amplitude": 0.05}, _CAPILLARY,
+               spacing=1e-3, t_end=0.45, dt_max=4e-4),
         _scene("hydrostatic2d", 2, "still water in a tank, H = 0.2 m (paper sec. 4.1.3)",
                build_tank, {"width": 0.2, "depth": 0.2}, _TANK, spacing=0.005, t_end=1.0,
                dt_max=1e-3),

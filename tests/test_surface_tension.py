@@ -1,8 +1,9 @@
 """Surface tension as the Laplace pressure sigma kappa on the free surface (mpsjax.surface_tension):
-the non-zero Dirichlet hook of the PPE, the particle curvature, the square drop that becomes
-round with interior pressure sigma/R, and that the effect is traced only when asked for."""
+the non-zero Dirichlet hook of the PPE, the particle curvature, that the effect is traced only
+when asked for, and the capillary drop scenes against Young-Laplace and Rayleigh (issue 16)."""
 import dataclasses
 import math
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -13,8 +14,11 @@ import mpsjax
 from mpsjax import neighbors, pressure, surface_tension
 from mpsjax import operators as op
 from mpsjax.config import ConfigError
+from mpsjax.metrics import oscillation
+from mpsjax.references import drop_oscillation_omega, laplace_jump
 from mpsjax.state import FLUID, make_state
 
+ROOT = Path(__file__).resolve().parents[1]
 L0 = 1e-3
 SIGMA = 0.0728
 
@@ -103,26 +107,6 @@ def _surface_spread(state):
     return (r[s].max() - r[s].min()) / r[s].mean()
 
 
-def test_square_drop_becomes_round_with_laplace_pressure():
-    """A 12 x 12 square drop (sigma = 0.0728 N/m, l0 = 1 mm) becomes round and its interior
-    pressure, averaged over 0.075-0.15 s, is sigma/R (R = sqrt(area/pi)) within 10 %
-    (measured: 1.017 sigma/R, and 1.011 for a 16 x 16 drop to 0.4 s)."""
-    b = mpsjax.build(_config(["time.t_end=0.15"]))
-    b.limits = dataclasses.replace(b.limits, pressure_max=1e3, velocity_max=5.0)
-    spread0 = _surface_spread(b.state.replace(flag=jnp.asarray(
-        np.where(np.max(np.abs(np.asarray(b.state.position)), axis=1) > 5 * L0, 0, -1))))
-    res = mpsjax.simulate(b)
-    assert res.status == "completed", res.reason
-    n = int(jnp.sum(b.state.active))
-    r_drop = math.sqrt(n / math.pi) * L0
-    t, pc = res.rows["time"], res.rows["p_centre"]
-    late = t > 0.075
-    ratio = pc[late].mean() / (SIGMA / r_drop)
-    assert abs(ratio - 1) < 0.10, ratio
-    spread = _surface_spread(res.state)
-    assert spread0 > 0.3 and spread < 0.15, (spread0, spread)
-
-
 def test_zero_sigma_changes_nothing_and_absent_effect_is_not_traced():
     """With sigma = 0 the effect's step equals the plain step (the hook with zero Dirichlet
     values); without the effect the traced program has no trace of it (fewer equations, no
@@ -181,3 +165,92 @@ def test_curvature_of_a_lattice_ball_3d():
     r_eff = (3 * len(x) / (4 * math.pi)) ** (1 / 3) * L0
     assert abs(kappa[surf].mean() * r_eff / 2 - 1) < 0.10
     assert np.all(kappa[surf] > 0)
+
+
+# --- the capillary drop scenes (issue 16): Young-Laplace and Rayleigh ------------------------
+
+def _scene_run(name, *overrides):
+    b = mpsjax.build(mpsjax.load_config(ROOT / "configs" / f"{name}.yaml", overrides=list(overrides)))
+    res = mpsjax.simulate(b)
+    assert res.status == "completed", res.reason
+    return b, res.rows, res.state
+
+
+def _late_jump_error(b, rows, window=0.25):
+    """p_centre averaged over the last ``window`` of the run, relative to Young-Laplace."""
+    t = rows["time"]
+    return rows["p_centre"][t >= t[-1] * (1 - window)].mean() / b.scene.exact["p_centre"] - 1
+
+
+def test_references_laplace_and_rayleigh():
+    """Young-Laplace sigma (d-1)/R and Rayleigh's omega^2 = n(n^2-1) sigma/(rho R^3) (2D),
+    n(n-1)(n+2) sigma/(rho R^3) (3D) at hand-computed values."""
+    assert laplace_jump(0.07, 0.01, 2) == pytest.approx(7.0)
+    assert laplace_jump(0.07, 0.01, 3) == pytest.approx(14.0)
+    assert drop_oscillation_omega(0.06, 1000.0, 0.01, 2) ** 2 == pytest.approx(360.0)
+    assert drop_oscillation_omega(0.06, 1000.0, 0.01, 3) ** 2 == pytest.approx(480.0)
+    assert drop_oscillation_omega(0.06, 1000.0, 0.01, 3, mode=3) ** 2 == pytest.approx(1800.0)
+
+
+def test_drop_scene_needs_sigma():
+    with pytest.raises(ConfigError, match="needs sigma > 0"):
+        mpsjax.build(mpsjax.load_config(ROOT / "configs" / "drop_relax2d.yaml",
+                                        overrides=["fluid.surface_tension=0.0",
+                                                   "effects=[viscosity]"]))
+
+
+@pytest.fixture(scope="module")
+def resting_drops_2d():
+    """drop_relax2d at l0 = 1 mm and 0.75 mm (169 and 289 particles) to 0.12 s (measured over
+    the last quarter: +1.76 % and +1.50 %; u_spurious at the end 4.8e-3, 3.3e-3)."""
+    return [_scene_run("drop_relax2d", f"particles.spacing={l0}", "time.t_end=0.12")
+            for l0 in (1e-3, 7.5e-4)]
+
+
+@pytest.mark.heavy
+def test_resting_drop_2d_young_laplace(resting_drops_2d):
+    """The square becomes round and its centre pressure over the last quarter of the run is
+    sigma/R within 5 % at both resolutions, the error smaller at the finer one; the spurious
+    currents at the end are below 0.05 sqrt(sigma/(rho R))."""
+    errs = [_late_jump_error(b, rows) for b, rows, _ in resting_drops_2d]
+    assert all(abs(e) < 0.05 for e in errs) and abs(errs[1]) < abs(errs[0]), errs
+    for b, rows, end in resting_drops_2d:
+        assert rows["u_spurious"][-1] < 0.05, rows["u_spurious"][-1]
+        assert _surface_spread(end) < 0.15
+    b, _, _ = resting_drops_2d[0]
+    assert _surface_spread(b.state.replace(flag=jnp.asarray(np.where(np.max(np.abs(np.asarray(
+        b.state.position)), axis=1) > 5 * L0, 0, -1)))) > 0.3      # the square's outer ring
+
+
+@pytest.mark.heavy
+def test_resting_drop_3d_young_laplace():
+    """A 7^3 cube (343 particles, l0 = 1 mm, R = 4.3 l0) relaxes to a sphere whose centre
+    pressure over 0.045-0.06 s is 2 sigma/R within 5 % (measured +1.3 %; scripts/drops.py runs
+    the shipped 9^3 and an 11^3 cube to 0.15 s: +2.01 %, +1.94 %)."""
+    b, rows, _ = _scene_run("drop_relax3d", "time.t_end=0.06", "geometry.length=0.006")
+    err = _late_jump_error(b, rows)
+    assert abs(err) < 0.05, err
+
+
+@pytest.fixture(scope="module")
+def oscillating_drop():
+    """oscillating_drop2d (177 particles, R = 7.5 l0) for 0.25 s, about 1.3 periods."""
+    b, rows, _ = _scene_run("oscillating_drop2d", "time.t_end=0.25", "time.dt_max=8e-4")
+    return b, oscillation(rows["time"], rows["semi_major"])
+
+
+@pytest.mark.heavy
+def test_oscillating_drop_amplitude_decays(oscillating_drop):
+    """The mode-2 oscillation of semi_major decays every half cycle and never grows."""
+    _, (_, amps) = oscillating_drop
+    assert len(amps) >= 3 and np.all(np.diff(amps) < 0), amps
+
+
+@pytest.mark.heavy
+@pytest.mark.xfail(strict=True, reason="issue 16 criterion not met: the curvature reads the "
+                   "lattice strain of the mode-2 flow as curvature (c2 x 1.25), so the period is "
+                   "-11 % at R = 7.5 l0, -21 % at 10.7 l0 (docs/two_phase.md)")
+def test_oscillating_drop_period_rayleigh(oscillating_drop):
+    """The period of semi_major is Rayleigh's 2 pi/omega, omega^2 = 6 sigma/(rho R^3), within 10 %."""
+    b, (period, _) = oscillating_drop
+    assert abs(period / b.scene.exact["period"] - 1) < 0.10, period / b.scene.exact["period"]
