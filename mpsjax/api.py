@@ -6,7 +6,6 @@ import csv
 import dataclasses
 import io
 import json
-import shutil
 import signal
 import sys
 import threading
@@ -24,6 +23,7 @@ from . import driver
 from . import io as mio
 from . import neighbors
 from . import operators as op
+from . import outdir
 from . import references
 from .config import ConfigError, load_config
 from .driver import Limits, Result
@@ -237,11 +237,17 @@ def reference_probes(b: Built):
     return out, r.name
 
 
-def write_outputs(out_dir, b: Built, res: Result) -> dict:
-    """Write summary.json, probes.csv, the resolved config.yaml and (output.plots) probes.png
-    into ``out_dir``; every file is written atomically."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+RUN_FILES = ("config.yaml", "summary.json", "probes.csv", "probes.png", "particles.pvd",
+             "particles/particles_*.vtp", "gas.vti", "gas_slice.png")   # and checkpoints/
+
+
+def write_outputs(out_dir, b: Built, res: Result, write_config=True) -> dict:
+    """Write summary.json, probes.csv, the resolved config.yaml (``write_config``) and
+    (output.plots) probes.png into ``out_dir`` (a path, claimed with ``outdir.claim``, or a
+    claimed ``outdir.OutDir``); every file is written atomically and recorded as ours."""
+    od = out_dir if isinstance(out_dir, outdir.OutDir) else outdir.claim(out_dir, "run", b.config,
+                                                                         writes=RUN_FILES)
+    out = od.path
     s = summary(b, res)
     _atomic_write(out / "summary.json", json.dumps(s, indent=2))
     cols = columns(b.probes)
@@ -254,12 +260,14 @@ def write_outputs(out_dir, b: Built, res: Result) -> dict:
         if i % every == 0 or i == n - 1:
             w.writerow([repr(float(res.rows[c][i])) for c in cols])
     _atomic_write(out / "probes.csv", buf.getvalue())
-    _atomic_write(out / "config.yaml", yaml.safe_dump(b.config, sort_keys=False))
+    if write_config:
+        _atomic_write(out / "config.yaml", yaml.safe_dump(b.config, sort_keys=False))
     if b.config["output"]["plots"] and n:
         ref, ref_name = reference_probes(b)
         title = f"{b.config['scene']}  {b.model.scheme.name}  ({res.status})"
         plot_probes(res.rows, out / "probes.png", exact=b.scene.exact, reference=ref,
                     title=title + (f"; reference {ref_name}" if ref_name else ""))
+    od.record("summary.json", "probes.csv", "probes.png", *(["config.yaml"] if write_config else []))
     return s
 
 
@@ -318,13 +326,27 @@ class _Progress:
 
 
 
+# settings a resumed run may change; every other one must match the checkpoint's
+RESUMABLE = ("time.t_end", "checkpoint.every_steps", "checkpoint.every_minutes",
+             "checkpoint.keep", "output.plots", "output.probe_every")
+
+
+def resume_settings(cfg) -> dict:
+    """The settings part of a checkpoint's fingerprint: the resolved config (as JSON, dotted
+    keys) less the ``RESUMABLE`` keys."""
+    flat = outdir.flat(json.loads(json.dumps(cfg)))
+    return {k: v for k, v in flat.items() if k not in RESUMABLE}
+
+
 def _run_config(config, out: Path, resume: bool) -> dict:
     """The resolved config of ``run``: the given one, or the one saved in ``out`` (resume)."""
     if resume:
         if config is not None:
             raise ConfigError("--resume: continues with the config saved in the run directory; "
                               "do not give a config too")
-        if not (out / "config.yaml").exists():
+        if not (out / outdir.MARKER).is_file():
+            raise ConfigError(f"--resume {out}: is not an mpsjax run directory (no {outdir.MARKER})")
+        if not (out / "config.yaml").is_file():
             raise ConfigError(f"--resume: {out} holds no config.yaml (not a mpsjax run directory)")
         if ckpt.latest_step(out / "checkpoints") is None:
             raise ConfigError(f"--resume: no checkpoint in {out / 'checkpoints'}")
@@ -334,25 +356,53 @@ def _run_config(config, out: Path, resume: bool) -> dict:
     return load_config(config) if isinstance(config, (str, Path)) else config
 
 
+def _claim(out: Path, cfg, resume: bool, inputs) -> outdir.OutDir:
+    """The run directory, checked before anything is built (``outdir.claim``); a fresh run
+    first deletes what an earlier run of the same config wrote there (the user's files stay)."""
+    writes = RUN_FILES[1:] if resume else RUN_FILES   # a resume keeps (and reads) config.yaml
+    od = outdir.claim(out, "run", cfg, writes=writes, inputs=inputs, resume=resume)
+    if not resume:
+        od.clear()
+    return od
+
+
+def _read_checkpoint(cp_dir: Path, cfg) -> dict:
+    """The newest readable checkpoint of a resumed run, refused (ConfigError) if it was written
+    with other settings or t_end is not beyond its time."""
+    raw = ckpt.read(cp_dir, settings=resume_settings(cfg), discard=True)
+    t_ck = float(np.asarray(raw["arrays"]["state"]["time"]))
+    t_end = float(SCENES[cfg["scene"]].setting(cfg, "time.t_end"))
+    if t_end <= t_ck * (1 + 1e-9):
+        raise ConfigError(f"time.t_end: {t_end:.6g} s is not beyond the time of the checkpoint "
+                          f"in {cp_dir} ({t_ck:.6g} s), where a resumed run continues; raise "
+                          "time.t_end in config.yaml or start a new run")
+    return raw
+
+
 class _RunDir:
     """A run directory: config.yaml, particle snapshots (particles.pvd + particles/*.vtp) and
     orbax checkpoints (checkpoints/, every checkpoint.every_steps / every_minutes and when a
-    signal stops the run)."""
+    signal stops the run); every file written is recorded in the directory's marker."""
 
-    def __init__(self, out: Path, b: Built, aux_template, resume: bool):
-        self.out, self.b = out, b
+    def __init__(self, od: outdir.OutDir, b: Built, raw, system):
+        self.od, self.out, self.b = od, od.path, b
         self.oc, self.cc = b.config["output"], b.config["checkpoint"]
-        self.cp_dir, snap_dir = out / "checkpoints", out / "particles"
-        out.mkdir(parents=True, exist_ok=True)
-        if resume:
-            self.resume, extra = ckpt.restore(self.cp_dir, aux=aux_template)
+        self.cp_dir, snap_dir = od.owned_dir("checkpoints"), self.out / "particles"
+        self.settings = resume_settings(b.config)
+        if raw is not None:
+            like, template = system.initial(b.state)
+            rs, extra = ckpt.assemble(raw, self.cp_dir, aux=template, like=like)
+            # the stops passed (t_end may have changed the output times): those <= its time
+            stops = driver.stop_times(b.limits.t_end, output_times(b))
+            t_ck = float(rs.carry.state.time)
+            self.resume = dataclasses.replace(
+                rs, next_stop=sum(t <= t_ck + 1e-9 * b.limits.t_end for t in stops))
             self.snapshots = [tuple(e) for e in extra["snapshots"]]
+            od.update(b.config)
         else:
-            for stale in (self.cp_dir, snap_dir):   # a fresh run never mixes with older files
-                if stale.exists():
-                    shutil.rmtree(stale)
             self.resume, self.snapshots = None, []
-            _atomic_write(out / "config.yaml", yaml.safe_dump(b.config, sort_keys=False))
+            _atomic_write(self.out / "config.yaml", yaml.safe_dump(b.config, sort_keys=False))
+            od.record("config.yaml")
         if self.oc["vtk"]:
             snap_dir.mkdir(exist_ok=True)
         rs = self.resume
@@ -365,6 +415,11 @@ class _RunDir:
         mio.write_particles(self.out / name, state)
         self.snapshots.append((float(state.time), name))
         mio.write_pvd(self.out / "particles.pvd", self.snapshots)
+        self.od.record(name, "particles.pvd")
+
+    def checkpoint(self, rs):
+        ckpt.save(self.cp_dir, rs, {"snapshots": self.snapshots}, keep=int(self.cc["keep"]),
+                  settings=self.settings)
 
     def after_chunk(self, flag):
         """``after_chunk(run)`` of ``simulate``: a checkpoint when one is due or a signal came;
@@ -376,51 +431,66 @@ class _RunDir:
             due = ((cc["every_steps"] and steps - clock["steps"] >= cc["every_steps"])
                    or (cc["every_minutes"] and time.monotonic() - clock["t"] >= 60 * cc["every_minutes"]))
             if due or flag["stop"]:
-                ckpt.save(self.cp_dir, rs, {"snapshots": self.snapshots}, keep=int(cc["keep"]))
+                self.checkpoint(rs)
                 clock.update(steps=steps, t=time.monotonic())
             return flag["stop"] is not None
         return f
 
 
-def run(config=None, out_dir=None, *, resume=False, progress=None, handle_signals=False) -> dict:
+def run(config=None, out_dir=None, *, resume=False, progress=None, handle_signals=False,
+        inputs=()) -> dict:
     """Run a config to its end and write everything into ``out_dir``; returns the summary dict.
 
-    Writes config.yaml first, then particle snapshots (``particles.pvd`` + ``particles/*.vtp``)
-    at t = 0, every output.interval and at the end, orbax checkpoints under
-    ``out_dir/checkpoints`` (checkpoint.every_steps / every_minutes, and when a signal stops the
-    run), and at the end probes.csv, summary.json and probes.png (gas scenes: gas.vti and
-    gas_slice.png too).  ``resume=True`` continues the newest checkpoint in ``out_dir`` with
-    the config saved there (``config`` must then be None).  ``progress``: show a tqdm bar
-    (None: only on a terminal).  ``handle_signals``: SIGTERM and SIGINT stop the run cleanly at
-    a chunk boundary with a checkpoint (status ``interrupted``)."""
+    ``out_dir`` must be new, empty or an earlier run of the same config (``mpsjax.outdir``:
+    checked before anything is built; files mpsjax did not write are never touched; ``inputs``,
+    e.g. the config file, are never overwritten).  Writes config.yaml first, then particle
+    snapshots (``particles.pvd`` + ``particles/*.vtp``) at t = 0, every output.interval and at
+    the end, orbax checkpoints under ``out_dir/checkpoints`` (checkpoint.every_steps /
+    every_minutes, and when a signal stops the run), and at the end probes.csv, summary.json
+    and probes.png (gas scenes: gas.vti and gas_slice.png too).  ``resume=True`` continues the
+    newest readable checkpoint in ``out_dir`` with the config saved there (``config`` must then
+    be None; settings other than ``RESUMABLE`` must match the checkpoint's).  ``progress``:
+    show a tqdm bar (None: only on a terminal).  ``handle_signals``: SIGTERM and SIGINT stop
+    the run cleanly -- during the compile too -- with a checkpoint (status ``interrupted``)."""
     if out_dir is None:
         raise ConfigError("--out: an output directory is required")
     out = Path(out_dir)
+    if resume and not out.is_dir():
+        raise ConfigError(f"--resume {out}: no such directory")
     cfg = _run_config(config, out, resume)
-    b = build(cfg)
-    cc = cfg["checkpoint"]
-    if cfg["neighbors"]["backend"] != "hash" and (cc["every_steps"] or cc["every_minutes"]
-                                                   or handle_signals):
-        raise ConfigError("checkpoint: checkpoints need neighbors.backend=hash; set "
-                          "checkpoint.every_steps=0 and checkpoint.every_minutes=0 for jax_md")
-    # a resumed run's checkpoint holds the system's aux leaves: its initial aux is the template
-    template = system_of(b)[0].initial(b.state)[1] if resume else None
-    rd = _RunDir(out, b, template, resume)
-    if rd.resume is None:
-        rd.snapshot(b.state)
+    inputs = tuple(inputs) + ((config,) if isinstance(config, (str, Path)) else ())
+    od = _claim(out, cfg, resume, inputs)
+    dtype_of(cfg)                       # float64 checkpoints are read as float64
+    raw = _read_checkpoint(od.path / "checkpoints", cfg) if resume else None
+    with _graceful_stop(handle_signals) as flag:
+        b = build(cfg)
+        cc = cfg["checkpoint"]
+        if cfg["neighbors"]["backend"] != "hash" and (cc["every_steps"] or cc["every_minutes"]
+                                                       or handle_signals):
+            raise ConfigError("checkpoint: checkpoints need neighbors.backend=hash; set "
+                              "checkpoint.every_steps=0 and checkpoint.every_minutes=0 for jax_md")
+        rd = _RunDir(od, b, raw, system_of(b)[0])
+        if rd.resume is None:
+            rd.snapshot(b.state)
+        return _simulate_into(rd, b, progress, flag)
+
+
+def _simulate_into(rd: _RunDir, b: Built, progress, flag) -> dict:
+    """``run``, continued: the time loop with the run directory's hooks, then the outputs."""
     show = sys.stderr.isatty() if progress is None else bool(progress)
     bar = _Progress(b, show, float(rd.resume.carry.state.time) if rd.resume else 0.0)
-    with _graceful_stop(handle_signals) as flag:
-        try:
-            res = simulate(b, progress=bar, output_times=output_times(b),
-                           on_output=lambda st, k: rd.snapshot(st),
-                           after_chunk=rd.after_chunk(flag), resume=rd.resume)
-        finally:
-            bar.close()
-        if res.status in ("diverged", "failed"):
-            rd.snapshot(res.state)            # the state the detector stopped at, for ParaView
-        if "gas" in b.model.effects:
-            write_gas(out, b.scene.extra.gas, res.run.carry.aux.gas)
-        s = write_outputs(out, b, res)
+    try:
+        res = simulate(b, progress=bar, output_times=output_times(b),
+                       on_output=lambda st, k: rd.snapshot(st),
+                       after_chunk=rd.after_chunk(flag), resume=rd.resume,
+                       stop_requested=lambda: flag["stop"] is not None)
+    finally:
+        bar.close()
+    if res.status in ("diverged", "failed"):
+        rd.snapshot(res.state)            # the state the detector stopped at, for ParaView
+    if "gas" in b.model.effects:
+        write_gas(rd.out, b.scene.extra.gas, res.run.carry.aux.gas)
+        rd.od.record("gas.vti", "gas_slice.png")
+    s = write_outputs(rd.od, b, res, write_config=False)
     s["signal"] = flag["stop"]
     return s

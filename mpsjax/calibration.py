@@ -41,6 +41,7 @@ import numpy as np
 import yaml
 
 from . import neighbors
+from . import outdir
 from . import references
 from . import rollout as ro
 from .api import build, simulate
@@ -408,27 +409,35 @@ def _make_optimizer(cal):
     return optax.adam(optax.cosine_decay_schedule(float(cal["learning_rate"]), n, alpha=0.1))
 
 
-def calibrate(cfg, out_dir, fresh=False, log=None) -> dict:
+CALIBRATION_FILES = ("history.csv", "calibration.json", "config.yaml", "calibration.png",
+                     "calibration_state.json")   # and checkpoints/
+
+
+def calibrate(cfg, out_dir, fresh=False, log=None, inputs=()) -> dict:
     """Fit calibration.parameters; writes DIR/history.csv, calibration.json, calibration.png and
     an orbax checkpoint per iteration (DIR/checkpoints; resumed automatically unless ``fresh``).
+    DIR must be new, empty or a calibration of the same config (``fresh``: of any config; its
+    files are replaced): ``outdir.claim``, checked first; ``inputs`` are never overwritten.
     ``log(line)`` is called once per iteration."""
     import orbax.checkpoint as ocp
 
-    out = Path(out_dir).absolute()
-    out.mkdir(parents=True, exist_ok=True)
-    ckpt_dir = out / "checkpoints"
-    if fresh and ckpt_dir.exists():
-        import shutil
-        shutil.rmtree(ckpt_dir)
+    od = outdir.claim(Path(out_dir).absolute(), "calibrate", cfg, writes=CALIBRATION_FILES,
+                      inputs=inputs, fresh=fresh)
+    if fresh:
+        od.clear()
+        od.update(cfg)
+    ckpt_dir = od.owned_dir("checkpoints")
     prob = problem(cfg)
     mngr = ocp.CheckpointManager(ckpt_dir, options=ocp.CheckpointManagerOptions(max_to_keep=2))
     try:
-        return _fit(cfg, out, out_dir, prob, mngr, log)
+        res = _fit(cfg, od, out_dir, prob, mngr, log)
     finally:
         mngr.close()
+    od.record(*CALIBRATION_FILES)
+    return res
 
 
-def _fit(cfg, out, out_dir, prob, mngr, log):
+def _fit(cfg, od, out_dir, prob, mngr, log):
     import optax
     import orbax.checkpoint as ocp
     spec = parse_parameters(cfg, prob.built)
@@ -437,6 +446,7 @@ def _fit(cfg, out, out_dir, prob, mngr, log):
     cal = cfg["calibration"]
     n_iter = int(cal["iterations"])
     opt = _make_optimizer(cal)
+    out = od.path
     meta_path = out / "calibration_state.json"
     digest = _digest(cfg)
 
@@ -480,6 +490,7 @@ def _fit(cfg, out, out_dir, prob, mngr, log):
         mngr.save(it + 1, args=ocp.args.StandardSave({"z": z, "opt_state": opt_state}))
         mngr.wait_until_finished()
         _atomic(meta_path, json.dumps({"config_digest": digest, "history": history}))
+        od.record(meta_path.name)
     wall = time.perf_counter() - t0
     _write_history(out / "history.csv", history, keys)
     init_vals = {k: spec[k][0] for k in keys}
@@ -580,7 +591,7 @@ def cli_main(args) -> int:
     parse_parameters(cfg)
     log = None if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
     try:
-        res = calibrate(cfg, args.out, fresh=args.fresh, log=log)
+        res = calibrate(cfg, args.out, fresh=args.fresh, log=log, inputs=(args.config,))
     except ro.RolloutError as e:
         print(f"mpsjax: calibration failed: {e}", file=sys.stderr)
         return 1

@@ -6,10 +6,22 @@ A checkpoint is an orbax ``CheckpointManager`` step (orbax writes it under a tem
 commits it by rename, so a killed save leaves no readable half-checkpoint).  The neighbour
 list's static sizes go into the JSON part, so the resumed run compiles the same program and
 continues bit for bit.
+
+A checkpoint carries a fingerprint (issue 17): the format version ``FORMAT``, the layout of
+the arrays (``layout``: every state field's and aux leaf's shape and dtype) and the caller's
+settings (``api``: the resolved config less the keys a resume may change).  ``restore`` with
+the expected fingerprint refuses a checkpoint of another config or code with a one-line
+``ConfigError`` naming what differs, and falls back from an unreadable (truncated, corrupted)
+newest checkpoint to the previous one with a ``CheckpointWarning``.
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import gc
+import logging
+import shutil
+import warnings
 from pathlib import Path
 
 import jax
@@ -18,7 +30,11 @@ import numpy as np
 
 from . import neighbors
 from .driver import Carry, RunState
+from .errors import CheckpointWarning, ConfigError
+from .outdir import differing
 from .state import State
+
+FORMAT = 2          # 1: no fingerprint (before issue 17); 2: fingerprint in the JSON part
 
 _NB_STATIC = ("cutoff", "skin", "capacity", "bucket_capacity", "table_size", "tight_capacity",
               "box_size", "factor", "backend")
@@ -41,8 +57,20 @@ def _manager(directory, keep=2):
                                  options=ocp.CheckpointManagerOptions(max_to_keep=keep))
 
 
-def save(directory, run: RunState, extra: dict, keep=2) -> int:
-    """Save ``run`` (and the JSON-able ``extra``) as the checkpoint of its step count."""
+def layout(state: State, aux=None) -> dict:
+    """{array: [shape, dtype]} of a state's fields and an aux pytree's leaves: what a restored
+    checkpoint must match for the compiled program to take it."""
+    out = {f"state.{f.name}": [list(np.shape(getattr(state, f.name))),
+                               str(np.asarray(getattr(state, f.name)).dtype)]
+           for f in dataclasses.fields(State)}
+    for i, leaf in enumerate(jax.tree_util.tree_leaves(aux)):
+        out[f"aux.leaf_{i:04d}"] = [list(np.shape(leaf)), str(np.asarray(leaf).dtype)]
+    return out
+
+
+def save(directory, run: RunState, extra: dict, keep=2, settings=None) -> int:
+    """Save ``run`` (and the JSON-able ``extra``) as the checkpoint of its step count, with the
+    fingerprint: ``FORMAT``, ``layout`` and the JSON-able ``settings`` it was run with."""
     ocp = _ocp()
     c = run.carry
     if c.nbrs.backend != "hash":
@@ -61,6 +89,7 @@ def save(directory, run: RunState, extra: dict, keep=2) -> int:
         "wall_time_s": run.wall_time_s, "compile_time_s": run.compile_time_s,
         "nbrs_static": {k: getattr(c.nbrs, k) for k in _NB_STATIC},
         "extra": extra,
+        "fingerprint": {"format": FORMAT, "layout": layout(c.state, c.aux), "settings": settings},
     }
     step = int(c.steps)
     mgr = _manager(directory, keep)
@@ -84,20 +113,71 @@ def latest_step(directory):
         mgr.close()
 
 
-def restore(directory, step=None, aux=None) -> tuple:
-    """(RunState, extra) of the checkpoint ``step`` (default: the newest).  ``aux``: a template
-    of the system's aux pytree (``driver.System.initial``), None for the plain MPS system."""
-    ocp = _ocp()
+def restore(directory, step=None, aux=None, settings=None, like=None) -> tuple:
+    """(RunState, extra) of the checkpoint ``step`` (default: the newest readable one):
+    ``assemble(read(...))``."""
+    return assemble(read(directory, step, settings), directory, aux, like)
+
+
+def read(directory, step=None, settings=None, discard=False) -> dict:
+    """The raw {arrays, meta} of the checkpoint ``step`` (default: the newest readable one; an
+    unreadable newer one is skipped with a CheckpointWarning, and deleted with ``discard``, so
+    that the resumed run can save that step again).  With ``settings``, a checkpoint of another
+    format or other settings is a ConfigError (checked before anything is built)."""
     mgr = _manager(directory)
+    damaged = []
     try:
-        step = mgr.latest_step() if step is None else step
-        if step is None:
-            raise FileNotFoundError(f"no checkpoint in {directory}")
-        r = mgr.restore(step, args=ocp.args.Composite(arrays=ocp.args.StandardRestore(),
-                                                      meta=ocp.args.JsonRestore()))
+        steps = sorted(mgr.all_steps(), reverse=True) if step is None else [step]
+        for k, s in enumerate(steps):
+            try:
+                with _quiet_orbax():
+                    r = _read(mgr, s)
+                break
+            except Exception as e:   # orbax/tensorstore raise many kinds on a damaged step
+                _skip(directory, s, e, steps[k + 1] if k + 1 < len(steps) else None)
+                damaged.append(s)
+        else:
+            raise ConfigError(f"--resume: no readable checkpoint in {directory}")
     finally:
         mgr.close()
-    a, meta = r["arrays"], r["meta"]
+    if settings is not None:
+        check_fingerprint(r["meta"], directory, settings)
+    for s in damaged if discard else ():
+        shutil.rmtree(Path(directory) / str(s), ignore_errors=True)
+    return r
+
+
+def _skip(directory, step, err, fallback):
+    """Warn (one line) about an unreadable checkpoint."""
+    why = f"{type(err).__name__}: {str(err).splitlines()[0][:80]}" if str(err) else type(err).__name__
+    more = f"falling back to checkpoint {fallback}" if fallback is not None else "none is older"
+    warnings.warn(f"checkpoint {step} in {directory} is unreadable ({why}); {more}",
+                  CheckpointWarning, stacklevel=3)
+
+
+@contextlib.contextmanager
+def _quiet_orbax():
+    """orbax logs a damaged checkpoint's errors itself (absl; asyncio for its failed tasks, with
+    tracebacks): the one-line CheckpointWarning says it instead."""
+    logs = [logging.getLogger(n) for n in ("absl", "asyncio")]
+    levels = [g.level for g in logs]
+    for g in logs:
+        g.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        gc.collect()             # the failed tasks are reported when collected: here, quietly
+        for g, lv in zip(logs, levels):
+            g.setLevel(lv)
+
+
+def assemble(raw, directory, aux=None, like=None) -> tuple:
+    """(RunState, extra) of a ``read`` checkpoint.  ``aux``: a template of the system's aux
+    pytree (``driver.System.initial``), None for the plain MPS system; ``like``: the built
+    initial State, whose layout (with ``aux``'s) the checkpoint must have (else ConfigError)."""
+    a, meta = raw["arrays"], raw["meta"]
+    if like is not None:
+        check_fingerprint(meta, directory, None, like, aux)
     state = State(**{k: jnp.asarray(v) for k, v in a["state"].items()})
     st = dict(meta["nbrs_static"])
     st["box_size"] = tuple(st["box_size"]) if st["box_size"] is not None else None
@@ -108,6 +188,32 @@ def restore(directory, step=None, aux=None) -> tuple:
     run = RunState(carry, rows, int(meta["next_stop"]), int(meta["reallocations"]),
                    float(meta["wall_time_s"]), float(meta["compile_time_s"]))
     return run, meta["extra"]
+
+
+def _read(mgr, step):
+    """The raw {arrays, meta} of one step; raises whatever orbax raises on a damaged one."""
+    ocp = _ocp()
+    r = mgr.restore(step, args=ocp.args.Composite(arrays=ocp.args.StandardRestore(),
+                                                  meta=ocp.args.JsonRestore()))
+    jax.block_until_ready(r["arrays"])
+    return r
+
+
+def check_fingerprint(meta, directory, settings, like=None, aux=None):
+    """ConfigError (one line, naming what differs) unless the checkpoint's fingerprint has this
+    FORMAT, these ``settings`` and the layout of ``like`` (a State) and ``aux`` (each checked
+    when given)."""
+    fp = meta.get("fingerprint") or {"format": 1}
+    where = f"--resume: the checkpoint in {directory}"
+    if fp.get("format") != FORMAT:
+        raise ConfigError(f"{where} has format {fp.get('format')}, this mpsjax reads format "
+                          f"{FORMAT}; start a new run")
+    if settings is not None and fp.get("settings") != settings:
+        raise ConfigError(f"{where} was written with other settings than config.yaml: "
+                          f"{differing(fp.get('settings') or {}, settings)}")
+    if like is not None and fp.get("layout") != layout(like, aux):
+        raise ConfigError(f"{where} holds arrays of another layout: "
+                          f"{differing(fp.get('layout') or {}, layout(like, aux))}")
 
 
 def _restore_aux(saved, template, directory):

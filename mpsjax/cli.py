@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+import warnings
 
 from .api import INTERRUPTED_EXIT, run
 from .config import ConfigError, load_config
@@ -52,7 +53,17 @@ def _command_module(name):
     return importlib.import_module(f"mpsjax.{name}")
 
 
+def _one_line_warning(message, category, filename, lineno, file=None, line=None):
+    print(f"mpsjax: warning: {message}", file=sys.stderr if file is None else file)
+
+
 def main(argv=None):
+    with warnings.catch_warnings():
+        warnings.showwarning = _one_line_warning    # e.g. a skipped damaged checkpoint
+        return _main(argv)
+
+
+def _main(argv):
     args = _parser().parse_args(argv)
     if args.command == "scenes":
         for name, s in SCENES.items():
@@ -86,7 +97,8 @@ def main(argv=None):
                     handle_signals=True)
         else:
             cfg = load_config(args.config, args.set)
-            s = run(cfg, args.out, progress=False if args.quiet else None, handle_signals=True)
+            s = run(cfg, args.out, progress=False if args.quiet else None, handle_signals=True,
+                    inputs=(args.config,))
     except ConfigError as e:
         print(f"mpsjax: error: {e}", file=sys.stderr)
         return 2

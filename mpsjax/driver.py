@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 import time as _time
 from typing import Any, Callable, Dict, Optional
 
@@ -351,12 +352,40 @@ def _take(out, ran):
 class Hooks:
     """Host-side calls between chunks: ``progress(carry, rows)`` after every accepted chunk
     (its rows), ``on_output(state, k)`` at every stop k, ``after_chunk(run)`` after every
-    accepted chunk (a true return stops the run as interrupted), ``log(text)`` on a redo."""
+    accepted chunk (a true return stops the run as interrupted), ``log(text)`` on a redo,
+    ``stop_requested()`` polled while a chunk compiles (true: stop as interrupted, with an
+    ``after_chunk`` call first, so a signal during a long compile is honoured at once)."""
 
     progress: Optional[Callable] = None
     on_output: Optional[Callable] = None
     after_chunk: Optional[Callable] = None
     log: Optional[Callable] = None
+    stop_requested: Optional[Callable] = None
+
+
+def compile_unless_stopped(lowered, stop_requested=None, poll=0.05):
+    """``lowered.compile()``; with ``stop_requested``, compiled in a daemon thread while the
+    main thread (where Python runs signal handlers) polls it: None if a stop was requested
+    first (the compile is abandoned)."""
+    if stop_requested is None:
+        return lowered.compile()
+    box = {}
+
+    def work():
+        try:
+            box["out"] = lowered.compile()
+        except BaseException as e:   # re-raised in the caller's thread
+            box["err"] = e
+
+    th = threading.Thread(target=work, name="mpsjax-compile", daemon=True)
+    th.start()
+    while th.is_alive():
+        if stop_requested():
+            return None
+        th.join(poll)
+    if "err" in box:
+        raise box["err"]
+    return None if stop_requested() else box["out"]
 
 
 def run_loop(chunk, params, run: RunState, stops, regrow_fn, hooks: Hooks = Hooks(),
@@ -383,8 +412,13 @@ def run_loop(chunk, params, run: RunState, stops, regrow_fn, hooks: Hooks = Hook
         t_stop = stops[run.next_stop]
         if key not in compiled:  # ahead-of-time compile, so compile time is measured apart
             tc = _time.perf_counter()
-            compiled[key] = chunk.lower(params, carry, t_stop).compile()
+            exe = compile_unless_stopped(chunk.lower(params, carry, t_stop), hooks.stop_requested)
             compile_time += _time.perf_counter() - tc
+            if exe is None:
+                if hooks.after_chunk is not None:
+                    hooks.after_chunk(snapshot(carry))
+                return snapshot(carry), ("interrupted", "stopped during compilation")
+            compiled[key] = exe
         new, (out, ran) = compiled[key](params, carry, t_stop)
         codes = np.asarray(new.code).reshape(-1)
         if np.isin(codes, REDO).any():
@@ -429,14 +463,15 @@ def result(run: RunState, ending=None) -> Result:
 def simulate(system: System, rule: Callable, params, state: State, limits: Limits,
              chunk_length=50, skin=None, capacity_factor=1.5, backend="hash",
              max_reallocations=20, output_times=(), resume: Optional[RunState] = None,
-             progress=None, on_output=None, after_chunk=None) -> Result:
+             progress=None, on_output=None, after_chunk=None, stop_requested=None) -> Result:
     """Run ``system`` to ``limits.t_end`` or until the divergence detector stops it.
 
     ``output_times``: times in (0, t_end) the steps land on exactly; ``on_output(state, k)`` is
     called there and at t_end (k counts the stops).  ``progress(carry, rows)`` is called after
     every accepted chunk with that chunk's rows; ``after_chunk(run: RunState)`` too, and a true
     return value stops the run as ``interrupted`` (checkpoints, SIGTERM).  ``resume`` continues
-    a RunState (e.g. from a checkpoint) exactly where it stopped."""
+    a RunState (e.g. from a checkpoint) exactly where it stopped; ``stop_requested()`` is
+    polled during compiles (``Hooks``)."""
     factor = max(capacity_factor, system.capacity_factor_min)
     model = system.model
     if resume is None:
@@ -450,5 +485,6 @@ def simulate(system: System, rule: Callable, params, state: State, limits: Limit
     chunk = make_chunk(system, rule, limits, chunk_length)
     run, ending = run_loop(chunk, params, run, stop_times(limits.t_end, output_times),
                            regrow(model.r_search, factor),
-                           Hooks(progress, on_output, after_chunk), max_reallocations)
+                           Hooks(progress, on_output, after_chunk, stop_requested=stop_requested),
+                           max_reallocations)
     return result(run, ending)

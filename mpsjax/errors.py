@@ -9,3 +9,7 @@ class ConfigError(ValueError):
 class RolloutError(RuntimeError):
     """A rollout that cannot be used: unconverged pressure solve, non-finite values, or a
     neighbour list that kept overflowing."""
+
+
+class CheckpointWarning(UserWarning):
+    """A checkpoint that could not be read and was skipped for an older one."""

@@ -22,7 +22,6 @@ import io
 import itertools
 import json
 import sys
-from pathlib import Path
 from typing import Dict, List
 
 import jax
@@ -30,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 import yaml
 
-from . import driver, neighbors
+from . import driver, neighbors, outdir
 from .api import build
 from .config import ConfigError, apply_set, load_config, validate
 from .io import atomic_write_text, save_figure
@@ -232,9 +231,16 @@ def _member(run, i, ending):
         rows=merge([r[i] for r in run.rows]), final_state=_unstack(c.state, i))
 
 
-def sweep(cfg, specs, out_dir=None, log=None):
+SWEEP_FILES = ("sweep.csv", "sweep.json", "config.yaml", "sweep.png")
+
+
+def sweep(cfg, specs, out_dir=None, log=None, inputs=()):
     """Run the grid ``specs`` [(key, values)] of ``cfg``; write DIR/sweep.csv, sweep.json and
-    sweep.png when ``out_dir`` is given.  Returns (rows, info)."""
+    sweep.png when ``out_dir`` is given (new, empty or a sweep of the same config and grid:
+    ``outdir.claim``, checked first; ``inputs`` are never overwritten).  Returns (rows, info)."""
+    od = None if out_dir is None else outdir.claim(
+        out_dir, "sweep", {"config": cfg, "parameters": [[k, list(v)] for k, v in specs]},
+        writes=SWEEP_FILES, inputs=inputs)
     combos = grid(specs)
     cfgs = member_configs(cfg, combos)
     members = build_members(cfgs)
@@ -260,14 +266,13 @@ def sweep(cfg, specs, out_dir=None, log=None):
                 reallocations=sum(i["reallocations"] for i in infos),
                 parameters={k: v for k, v in specs}, jax_version=jax.__version__,
                 device=str(jax.devices()[0]))
-    if out_dir is not None:
-        write_outputs(out_dir, cfg, table, info, [k for k, _ in specs])
+    if od is not None:
+        write_outputs(od, cfg, table, info, [k for k, _ in specs])
     return table, info
 
 
-def write_outputs(out_dir, cfg, table, info, keys):
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+def write_outputs(od: outdir.OutDir, cfg, table, info, keys):
+    out = od.path
     cols = list(table[0])
     buf = io.StringIO()
     w = csv.writer(buf)
@@ -282,6 +287,7 @@ def write_outputs(out_dir, cfg, table, info, keys):
         if m not in cols:
             raise ConfigError(f"sweep.metrics: unknown column {m!r} (one of: {', '.join(cols)})")
     _plot(out / "sweep.png", table, keys, metrics)
+    od.record(*SWEEP_FILES)
 
 
 def _plot(path, table, keys, metrics):
@@ -346,7 +352,7 @@ def cli_main(args) -> int:
     cfg = load_config(args.config, args.set)
     specs = config_specs(cfg, args.param)
     log = None if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
-    table, info = sweep(cfg, specs, args.out, log=log)
+    table, info = sweep(cfg, specs, args.out, log=log, inputs=(args.config,))
     n_ok = sum(r["status"] == "completed" for r in table)
     print(f"sweep: {n_ok} of {len(table)} completed; {info['wall_time_s']:.2f} s wall "
           f"(+{info['compile_time_s']:.2f} s compile) on {info['devices']} device(s)")
