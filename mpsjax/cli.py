@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 import warnings
 
 from .api import INTERRUPTED_EXIT, run
+from .driver import compiling
 from .config import ConfigError, load_config
 from .scenes import SCENES
 
@@ -60,7 +62,12 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
 def main(argv=None):
     with warnings.catch_warnings():
         warnings.showwarning = _one_line_warning    # e.g. a skipped damaged checkpoint
-        return _main(argv)
+        code = _main(argv)
+    if compiling():       # a signal came during a compile, which XLA cannot cancel: leave now
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    return code
 
 
 def _main(argv):

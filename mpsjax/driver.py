@@ -363,6 +363,15 @@ class Hooks:
     stop_requested: Optional[Callable] = None
 
 
+COMPILE_THREAD = "mpsjax-compile"
+
+
+def compiling() -> bool:
+    """True while a compile abandoned by ``compile_unless_stopped`` still runs: XLA cannot
+    cancel it, and the interpreter must not finalise under it (the CLI exits with os._exit)."""
+    return any(t.name == COMPILE_THREAD and t.is_alive() for t in threading.enumerate())
+
+
 def compile_unless_stopped(lowered, stop_requested=None, poll=0.05):
     """``lowered.compile()``; with ``stop_requested``, compiled in a daemon thread while the
     main thread (where Python runs signal handlers) polls it: None if a stop was requested
@@ -377,7 +386,7 @@ def compile_unless_stopped(lowered, stop_requested=None, poll=0.05):
         except BaseException as e:   # re-raised in the caller's thread
             box["err"] = e
 
-    th = threading.Thread(target=work, name="mpsjax-compile", daemon=True)
+    th = threading.Thread(target=work, name=COMPILE_THREAD, daemon=True)
     th.start()
     while th.is_alive():
         if stop_requested():

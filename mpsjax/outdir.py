@@ -190,17 +190,17 @@ def claim(path, kind: str, settings: dict, *, writes=("*",), inputs=(), option="
     if marker["kind"] != kind:
         raise ConfigError(f"{option} {path}: holds the output of mpsjax {marker['kind']}, not of "
                           f"{kind}; give another {option}")
-    if marker["fingerprint"] != fp and not (resume or fresh):
-        noun = {"calibrate": "calibration"}.get(kind, kind)
-        raise ConfigError(f"{option} {path}: holds the output of a different {noun} config (it "
-                          f"differs in {differing(marker.get('settings', {}), settings)}); give "
-                          f"another {option}")
     od = OutDir(path, option, marker)
     for f in inputs:
         f = Path(f)
         for rel in set(od.files) | {"config.yaml"}:
             if f.is_file() and (path / rel).exists() and os.path.samefile(f, path / rel):
                 od.refuse(rel, "is the input config, which is never overwritten")
+    if marker["fingerprint"] != fp and not (resume or fresh):
+        noun = {"calibrate": "calibration"}.get(kind, kind)
+        raise ConfigError(f"{option} {path}: holds the output of a different {noun} config (it "
+                          f"differs in {differing(marker.get('settings', {}), settings)}); give "
+                          f"another {option}")
     for rel in od.foreign(writes):
         od.refuse(rel, "is not a file mpsjax wrote (added or changed since)")
     od.save()
