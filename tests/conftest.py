@@ -1,3 +1,4 @@
+import hashlib
 import sys
 from pathlib import Path
 
@@ -17,6 +18,14 @@ import mpsjax  # noqa: E402,F401
 def lattice(n, d, l0=1.0):
     g = np.stack(np.meshgrid(*[np.arange(n) * l0] * d, indexing="ij"), -1).reshape(-1, d)
     return g - g.mean(0)
+
+
+def tree_hash(root: Path) -> dict:
+    """{relative path: sha256 (files) or 'dir'} of everything under ``root``."""
+    if not root.exists():
+        return {}
+    return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            if p.is_file() else "dir" for p in sorted(root.rglob("*"))}
 
 
 @pytest.fixture

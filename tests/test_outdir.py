@@ -2,7 +2,6 @@
 write only into a new or empty directory or an earlier output of the same kind and config, never
 touch a file they did not write, never overwrite the input config, and refuse everything else
 with exit 2 and a one-line message naming the path -- before anything is built or compiled."""
-import hashlib
 import os
 import shutil
 from pathlib import Path
@@ -14,18 +13,12 @@ import mpsjax
 from mpsjax import outdir
 from mpsjax.cli import main
 
+from conftest import tree_hash
+
 ROOT = Path(__file__).resolve().parents[1]
 SWIRL = str(ROOT / "configs/swirl2d.yaml")
 SETS = ["particles.spacing=0.1", "time.t_end=0.06"]
 ARGS = [a for s in SETS for a in ("--set", s)]
-
-
-def tree_hash(root: Path) -> dict:
-    """{relative path: sha256 (files) or 'dir'} of everything under ``root``."""
-    if not root.exists():
-        return {}
-    return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-            if p.is_file() else "dir" for p in sorted(root.rglob("*"))}
 
 
 def run_dir(d: Path, settings=None, kind="run", files=("config.yaml", "summary.json")) -> Path:
