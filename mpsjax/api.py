@@ -283,6 +283,7 @@ def _graceful_stop(enabled: bool):
     if not enabled or threading.current_thread() is not threading.main_thread():
         yield flag
         return
+    flag["requested"] = lambda: flag["stop"] is not None   # polled during compiles
     sigs = (signal.SIGTERM, signal.SIGINT)
     old = {s: signal.getsignal(s) for s in sigs}
 
@@ -483,7 +484,7 @@ def _simulate_into(rd: _RunDir, b: Built, progress, flag) -> dict:
         res = simulate(b, progress=bar, output_times=output_times(b),
                        on_output=lambda st, k: rd.snapshot(st),
                        after_chunk=rd.after_chunk(flag), resume=rd.resume,
-                       stop_requested=lambda: flag["stop"] is not None)
+                       stop_requested=flag.get("requested"))
     finally:
         bar.close()
     if res.status in ("diverged", "failed"):

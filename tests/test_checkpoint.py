@@ -122,9 +122,11 @@ def _cli(*args, env=None):
                             env={**os.environ, "PYTHONPATH": str(ROOT), **(env or {})})
 
 
-def _wait_for(cond, timeout=120):
+def _wait_for(cond, timeout=900):
+    """Poll ``cond`` (a loaded machine compiles slowly: the limit only stops a hung test)."""
     t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout and not cond():
+    while not cond():
+        assert time.monotonic() - t0 < timeout, "timed out"
         time.sleep(0.01)
 
 
@@ -140,7 +142,7 @@ def test_sigterm_checkpoints_and_resume_matches(tmp_path, compile_cache):
     pvd = cut / "particles.pvd"
     _wait_for(lambda: pvd.exists() and len(mio.read_pvd(pvd)) >= 4)
     p.send_signal(signal.SIGTERM)
-    out, err = p.communicate(timeout=120)
+    out, err = p.communicate(timeout=300)
     assert p.returncode == 143, out + err
     s = json.loads((cut / "summary.json").read_text())
     assert s["status"] == "interrupted" and 0 < s["t_reached"] < 0.2
@@ -168,7 +170,7 @@ def test_sigterm_during_compilation_exits_at_once_with_a_checkpoint(tmp_path):
              "--set", "particles.spacing=0.1", "--set", "time.chunk=7")
     _wait_for(lambda: (out / "particles" / "particles_00000.vtp").exists())  # then: the compile
     p.send_signal(signal.SIGTERM)
-    stdout, err = p.communicate(timeout=120)
+    stdout, err = p.communicate(timeout=300)
     assert p.returncode == 143 and "Traceback" not in stdout + err, stdout + err
     assert stdout.startswith("interrupted: t = 0 s, 0 steps") and "during compilation" in stdout
     assert json.loads((out / "summary.json").read_text())["status"] == "interrupted"

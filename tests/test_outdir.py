@@ -149,7 +149,7 @@ def test_rerun_keeps_the_users_files_and_replaces_its_own(swirl_run, tmp_path):
     assert s["status"] == "completed"
     assert {k: tree_hash(d)[k] for k in mine} == mine
     assert (d / "probes.csv").read_text() == (src / "probes.csv").read_text()
-    od = outdir.claim(d, "run", cfg)
+    od = outdir.claim(d, "run", cfg, writes=mpsjax.api.RUN_FILES)
     assert "particles/notes.txt" not in od.files and od.own("particles/particles_00003.vtp")
     assert sorted(os.listdir(d / "checkpoints")) == sorted(os.listdir(src / "checkpoints"))
 
