@@ -16,11 +16,10 @@ newest checkpoint to the previous one with a ``CheckpointWarning``.
 """
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import gc
 import logging
 import shutil
+import sys
 import warnings
 from pathlib import Path
 
@@ -124,14 +123,14 @@ def read(directory, step=None, settings=None, discard=False) -> dict:
     unreadable newer one is skipped with a CheckpointWarning, and deleted with ``discard``, so
     that the resumed run can save that step again).  With ``settings``, a checkpoint of another
     format or other settings is a ConfigError (checked before anything is built)."""
+    _silence_damaged(directory)
     mgr = _manager(directory)
     damaged = []
     try:
         steps = sorted(mgr.all_steps(), reverse=True) if step is None else [step]
         for k, s in enumerate(steps):
             try:
-                with _quiet_orbax():
-                    r = _read(mgr, s)
+                r = _read(mgr, s)
                 break
             except Exception as e:   # orbax/tensorstore raise many kinds on a damaged step
                 _skip(directory, s, e, steps[k + 1] if k + 1 < len(steps) else None)
@@ -155,20 +154,36 @@ def _skip(directory, step, err, fallback):
                   CheckpointWarning, stacklevel=3)
 
 
-@contextlib.contextmanager
-def _quiet_orbax():
-    """orbax logs a damaged checkpoint's errors itself (absl; asyncio for its failed tasks, with
-    tracebacks): the one-line CheckpointWarning says it instead."""
-    logs = [logging.getLogger(n) for n in ("absl", "asyncio")]
-    levels = [g.level for g in logs]
-    for g in logs:
-        g.setLevel(logging.CRITICAL)
-    try:
-        yield
-    finally:
-        gc.collect()             # the failed tasks are reported when collected: here, quietly
-        for g, lv in zip(logs, levels):
-            g.setLevel(lv)
+class _DamagedCheckpointNoise(logging.Filter):
+    """Drops what orbax and its asyncio tasks log about one damaged checkpoint directory (absl
+    parse errors; 'Task exception was never retrieved' with tracebacks, possibly only at exit):
+    the one-line CheckpointWarning says it instead."""
+
+    def __init__(self, directory):
+        super().__init__()
+        self.where = str(Path(directory).absolute())
+
+    def filter(self, record):
+        exc = record.exc_info[1] if record.exc_info else None
+        return self.where not in record.getMessage() + (str(exc) if exc else "")
+
+
+def _quiet_unraisable(unraisable, _hook=sys.unraisablehook):
+    """An asyncio loop of a failed orbax read, closed before its callbacks ran: not reported."""
+    exc = unraisable.exc_value
+    if not (isinstance(exc, RuntimeError) and str(exc) == "Event loop is closed"):
+        _hook(unraisable)
+
+
+def _silence_damaged(directory):
+    """Installed before a checkpoint in ``directory`` is read (it stays: orbax's failed tasks
+    are reported when collected, maybe at exit); it drops only records naming ``directory``."""
+    noise = _DamagedCheckpointNoise(directory)
+    for name in ("absl", "asyncio"):
+        log = logging.getLogger(name)
+        if not any(getattr(f, "where", None) == noise.where for f in log.filters):
+            log.addFilter(noise)
+    sys.unraisablehook = _quiet_unraisable
 
 
 def assemble(raw, directory, aux=None, like=None) -> tuple:

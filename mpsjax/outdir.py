@@ -2,8 +2,8 @@
 
 A command (``run``, ``sweep``, ``calibrate``) writes only into a directory that is new, empty,
 or holds the marker ``.mpsjax-run.json`` of an earlier run of the same kind and config.  The
-marker records every file the command wrote (with its size and modification time): only those
-files, unchanged since, count as the command's own.  A file that is not its own -- the user's
+marker records every file the command wrote (size, modification time, sha256): only those
+files, unchanged since, count as the command's own (a copied directory keeps its content).  A file that is not its own -- the user's
 notes under ``particles/``, a config.yaml edited since, the input config itself -- is never
 overwritten or deleted; if it sits where the command would write, the command stops with a
 one-line ``ConfigError`` before anything is built or compiled.  Existing files, system
@@ -55,8 +55,23 @@ def differing(a: dict, b: dict, limit=4) -> str:
 
 
 def _stamp(path: Path):
+    """[size, mtime_ns, sha256] of a file: what says it is unchanged since it was written."""
     st = path.stat()
-    return [st.st_size, st.st_mtime_ns]
+    return [st.st_size, st.st_mtime_ns, _sha256(path)]
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _unchanged(path: Path, stamp) -> bool:
+    """Same size and modification time, or (a copied directory: new times) the same content."""
+    st = path.stat()
+    return st.st_size == stamp[0] and (st.st_mtime_ns == stamp[1] or [_sha256(path)] == stamp[2:])
 
 
 def _write_json(path: Path, obj):
@@ -85,7 +100,7 @@ class OutDir:
         if any(rel.startswith(d + "/") for d in self.marker["dirs"]):
             return True
         p = self.path / rel
-        return rel in self.files and p.is_file() and _stamp(p) == self.files[rel]
+        return rel in self.files and p.is_file() and _unchanged(p, self.files[rel])
 
     def foreign(self, patterns) -> list:
         """The existing files matching ``patterns`` (relative globs) that are not our own."""
@@ -116,14 +131,13 @@ class OutDir:
             self.save()
         return self.path / rel
 
-    def clear(self, keep=()):
+    def clear(self):
         """Delete our own files and owned directories (a fresh run over an earlier one of the same
-        config); files that are not our own stay."""
+        config); files that are not our own stay (and are no longer recorded)."""
         for rel in list(self.files):
-            if rel not in keep and self.own(rel):
+            if self.own(rel):
                 (self.path / rel).unlink()
-            if rel not in keep:
-                del self.files[rel]
+            del self.files[rel]
         for rel in self.marker["dirs"]:
             d = self.path / rel
             if d.is_dir():
