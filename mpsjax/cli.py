@@ -8,11 +8,13 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 import warnings
 
 from .api import INTERRUPTED_EXIT, run
 from .config import ConfigError, estimate, load_config
+from .driver import compiling
 from .scenes import SCENES
 
 
@@ -56,16 +58,21 @@ def _command_module(name):
 def _show_warning(message, category, filename, lineno, file=None, line=None):
     """Warnings (SizeWarning: a very long run, very many files; FutureWarning: an old key) as
     one line."""
-    print(f"mpsjax: warning: {message}", file=sys.stderr)
+    print(f"mpsjax: warning: {message}", file=sys.stderr if file is None else file)
 
 
 def main(argv=None):
     with warnings.catch_warnings():
         warnings.showwarning = _show_warning
-        return _main(argv)
+        code = _main(argv)
+    if compiling():       # a signal came during a compile, which XLA cannot cancel: leave now
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    return code
 
 
-def _main(argv=None):
+def _main(argv):
     args = _parser().parse_args(argv)
     if args.command == "scenes":
         for name, s in SCENES.items():
@@ -100,7 +107,8 @@ def _main(argv=None):
                     handle_signals=True)
         else:
             cfg = load_config(args.config, args.set)
-            s = run(cfg, args.out, progress=False if args.quiet else None, handle_signals=True)
+            s = run(cfg, args.out, progress=False if args.quiet else None, handle_signals=True,
+                    inputs=(args.config,))
     except ConfigError as e:
         print(f"mpsjax: error: {e}", file=sys.stderr)
         return 2

@@ -14,3 +14,7 @@ class RolloutError(RuntimeError):
 class SizeWarning(UserWarning):
     """A run that will be very long or write very many files (mpsjax.resources): it is allowed,
     but the one-line message gives the expected steps and files."""
+
+
+class CheckpointWarning(UserWarning):
+    """A checkpoint that could not be read and was skipped for an older one."""

@@ -37,7 +37,7 @@ import numpy as np
 import yaml
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from . import distributed, driver, neighbors, resources
+from . import distributed, driver, neighbors, outdir, resources
 from .api import build
 from .config import ConfigError, apply_set, estimate, load_config, validate
 from .errors import SizeWarning
@@ -278,9 +278,14 @@ def _member(run, i, ending):
         rows=merge([r[i] for r in run.rows]), final_state=_unstack(c.state, i))
 
 
-def sweep(cfg, specs, out_dir=None, log=None, process=(0, 1)):
+SWEEP_FILES = ("sweep.csv", "sweep.json", "config.yaml", "sweep.png")
+
+
+def sweep(cfg, specs, out_dir=None, log=None, process=(0, 1), inputs=()):
     """Run the grid ``specs`` [(key, values)] of ``cfg``; write DIR/sweep.csv, sweep.json and
-    sweep.png when ``out_dir`` is given (by process 0).  Returns (rows, info).
+    sweep.png when ``out_dir`` is given (by process 0; the directory new, empty or a sweep of
+    the same config and grid: ``outdir.claim``, checked first; ``inputs`` are never
+    overwritten).  Returns (rows, info).
 
     ``process`` = (process_id, processes) of a jax.distributed job (distributed.initialize):
     the batches of sweep.batch members (default: the grid split evenly) go round-robin to the
@@ -289,6 +294,9 @@ def sweep(cfg, specs, out_dir=None, log=None, process=(0, 1)):
     pid, nproc = process
     distributed.one_run_per_device(cfg, "mpsjax sweep", "its batch axis is sharded over all "
                                    "local devices")
+    od = None if out_dir is None or pid != 0 else outdir.claim(
+        out_dir, "sweep", {"config": cfg, "parameters": [[k, list(v)] for k, v in specs]},
+        writes=SWEEP_FILES, inputs=inputs)
     combos = grid(specs)
     check_size(cfg, specs)
     cfgs = member_configs(cfg, combos)
@@ -314,8 +322,8 @@ def sweep(cfg, specs, out_dir=None, log=None, process=(0, 1)):
                 device=str(jax.devices()[0]))
     if nproc > 1:
         info["per_process"] = infos
-    if out_dir is not None and pid == 0:
-        write_outputs(out_dir, cfg, table, info, [k for k, _ in specs])
+    if od is not None:
+        write_outputs(od, cfg, table, info, [k for k, _ in specs])
     return table, info
 
 
@@ -343,9 +351,8 @@ def _run_batches(cfgs, combos, starts, batch, log):
     return {"rows": rows, "info": info}
 
 
-def write_outputs(out_dir, cfg, table, info, keys):
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+def write_outputs(od: outdir.OutDir, cfg, table, info, keys):
+    out = od.path
     cols = list(table[0])
     buf = io.StringIO()
     w = csv.writer(buf)
@@ -360,6 +367,7 @@ def write_outputs(out_dir, cfg, table, info, keys):
         if m not in cols:
             raise ConfigError(f"sweep.metrics: unknown column {m!r} (one of: {', '.join(cols)})")
     _plot(out / "sweep.png", table, keys, metrics)
+    od.record(*SWEEP_FILES)
 
 
 def _plot(path, table, keys, metrics):
@@ -440,7 +448,8 @@ def cli_main(args) -> int:
     specs = config_specs(cfg, args.param)
     tag = f"[process {process[0]}] " if process[1] > 1 else ""
     log = None if args.quiet else (lambda s: print(tag + s, file=sys.stderr, flush=True))
-    table, info = sweep(cfg, specs, args.out, log=log, process=process)
+    table, info = sweep(cfg, specs, args.out, log=log, process=process,
+                        inputs=(args.config,))
     n_ok = sum(r["status"] == "completed" for r in table)
     if process[0] == 0:
         print(f"sweep: {n_ok} of {len(table)} completed; {info['wall_time_s']:.2f} s wall "

@@ -1,3 +1,4 @@
+import hashlib
 import os
 import sys
 from pathlib import Path
@@ -30,6 +31,14 @@ def lattice(n, d, l0=1.0):
     return g - g.mean(0)
 
 
+def tree_hash(root: Path) -> dict:
+    """{relative path: sha256 (files) or 'dir'} of everything under ``root``."""
+    if not root.exists():
+        return {}
+    return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            if p.is_file() else "dir" for p in sorted(root.rglob("*"))}
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(1234)
@@ -54,3 +63,27 @@ def fixed_dt_steps(advance, n_steps, liquid=lambda c: c):
         return c, nbrs, infos
 
     return run
+
+
+@pytest.fixture(scope="session")
+def compile_cache():
+    """The suite's persistent compilation cache (set up above for the whole session): the
+    environment that makes a subprocess share it (a resumed or repeated run reads its compiled
+    chunk from disk)."""
+    return {runtime.ENV: os.environ[runtime.ENV]}
+
+
+SWIRL_RUN = ["particles.spacing=0.1", "time.t_end=0.06", "output.interval=0.02", "time.chunk=4",
+             "checkpoint.every_steps=8", "checkpoint.keep=2", "output.plots=false"]
+
+
+@pytest.fixture(scope="session")
+def swirl_run(tmp_path_factory, compile_cache):
+    """One short swirl2d run (121 particles, 24 steps in chunks of 4) with checkpoints, done
+    once: its directory (read-only for the tests: copy it) and summary.  Tests that resume it
+    or run it again compare to its probes.csv bit for bit."""
+    out = tmp_path_factory.mktemp("swirl_run") / "run"
+    cfg = mpsjax.load_config(Path(__file__).resolve().parents[1] / "configs/swirl2d.yaml", SWIRL_RUN)
+    s = mpsjax.run(cfg, out, progress=False)
+    assert s["status"] == "completed", s
+    return out, s
