@@ -97,8 +97,9 @@ class Scene:
                 raise ConfigError(f"geometry.{k}: unknown key for scene {self.name}{hint}")
             if isinstance(v, bool) or not isinstance(v, (int, float)):
                 raise ConfigError(f"geometry.{k}: expected a number, got {v!r}")
-            if not math.isfinite(v):
-                raise ConfigError(f"geometry.{k}: must be finite, got {v!r}")
+            if isinstance(v, int) and abs(v) > 1e300 or not math.isfinite(v):
+                raise ConfigError(f"geometry.{k}: must be a finite number, got "
+                                  f"{v if isinstance(v, float) else f'a {len(str(v))}-digit integer'}")
             if v <= 0 and k not in VELOCITIES:
                 raise ConfigError(f"geometry.{k}: must be > 0, got {v!r}")
             if k in VELOCITIES and abs(v) > MAX_RATE:

@@ -294,12 +294,12 @@ def sweep(cfg, specs, out_dir=None, log=None, process=(0, 1), inputs=()):
     pid, nproc = process
     distributed.one_run_per_device(cfg, "mpsjax sweep", "its batch axis is sharded over all "
                                    "local devices")
+    check_size(cfg, specs)
+    combos = grid(specs)
+    cfgs = member_configs(cfg, combos)     # every member validated before the directory is made
     od = None if out_dir is None or pid != 0 else outdir.claim(
         out_dir, "sweep", {"config": cfg, "parameters": [[k, list(v)] for k, v in specs]},
         writes=SWEEP_FILES, inputs=inputs)
-    combos = grid(specs)
-    check_size(cfg, specs)
-    cfgs = member_configs(cfg, combos)
     batch = cfg["sweep"]["batch"] or -(-len(cfgs) // nproc)
     starts = list(range(0, len(cfgs), batch))
     try:
