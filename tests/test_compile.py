@@ -12,6 +12,7 @@ import pytest
 from jax import monitoring
 
 import mpsjax
+from mpsjax import runtime
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["particles.spacing=0.1", "time.t_end=0.02", "time.chunk=10"]
@@ -23,15 +24,21 @@ HIT = "/jax/compilation_cache/cache_hits"
 
 
 @pytest.fixture(scope="module")
-def counts():
-    """Running totals {event: count} of the cache's compile requests and hits."""
+def counts(tmp_path_factory):
+    """Running totals {event: count} of the cache's compile requests and hits; with the suite's
+    cache turned off (MPSJAX_TEST_CACHE_DIR=0) a cache of this module's own is used."""
     c = {REQUEST: 0, HIT: 0}
 
     def listen(event, **kw):
         if event in c:
             c[event] += 1
     monitoring.register_event_listener(listen)
-    return c
+    with pytest.MonkeyPatch.context() as mp:
+        if runtime.cache_dir() is None:
+            mp.setenv(runtime.ENV, str(tmp_path_factory.mktemp("xla")))
+            runtime.use_compilation_cache()
+        yield c
+    runtime.use_compilation_cache()
 
 
 def new_compilations(counts, f):
@@ -67,7 +74,6 @@ def test_shape_free_parameters_compile_nothing_new(counts):
 
 
 def test_the_cache_directory_follows_setting_then_environment_then_xdg(monkeypatch, tmp_path):
-    from mpsjax import runtime
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
     monkeypatch.delenv(runtime.ENV, raising=False)
     assert runtime.cache_dir() == tmp_path / "xdg" / "mpsjax" / "xla"
