@@ -147,7 +147,11 @@ PAPER = list(surface.PAPER_SETTINGS) + ["pressure.surface_threshold=0.93"]
 @pytest.mark.heavy
 def test_paper_free_surface_reproduces_the_stored_case5_probes():
     """swirl2d Case 5 with the paper's detection, hard switch and no shifting: every probe equal
-    to the one stored from the code before the smooth free surface (3cd0a14) to 1e-10."""
+    to the one stored from the code before the smooth free surface (3cd0a14) to 1e-10 of its
+    largest value up to t = 0.2 s, and to 1e-6 to the end (0.5 s).  The lean pair geometry of
+    issue 15 (r_ij and the correction matrix summed component by component) changes the last
+    bits of a few sums; the swirl amplifies that round-off to 4e-8 of p_centre's scale and
+    3e-7 of p_abs_max's by 0.5 s (measured; 5e-10 up to 0.3 s)."""
     import csv
     from pathlib import Path
     import mpsjax
@@ -161,7 +165,9 @@ def test_paper_free_surface_reproduces_the_stored_case5_probes():
     with open(root / "tests" / "data" / "swirl2d_case5_paper_probes.csv") as f:
         ref = list(csv.DictReader(f))
     assert len(r.rows["time"]) == len(ref)
+    early = np.array([float(row["time"]) for row in ref]) <= 0.2
     for k in ref[0]:
         want = np.array([float(row[k]) for row in ref])
-        np.testing.assert_allclose(np.asarray(r.rows[k]), want, rtol=1e-10,
-                                   atol=1e-10 * np.abs(want).max(), err_msg=k)
+        got, scale = np.asarray(r.rows[k]), np.abs(want).max()
+        np.testing.assert_allclose(got[early], want[early], rtol=0, atol=1e-10 * scale, err_msg=k)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-6 * scale, err_msg=k)
