@@ -84,6 +84,8 @@ def _validate(data, key=None, edited=()):
             _check_message(e, key, edited)
             return None
         if not _built and estimate(cfg).particles <= 600 and "gas" not in (cfg["effects"] or []):
+            # the suite's compilation cache, not a generated directory name in the checkout
+            cfg["runtime"]["compilation_cache"] = None
             _built.append(mpsjax.build(cfg))
     return cfg
 
