@@ -19,16 +19,17 @@ from .errors import ConfigError
 #    bytes = BASE (+ GAS_BASE with a gas grid)
 #            + s (N (PER_PARTICLE + slots PER_SLOT + build_slots PER_BUILD_SLOT + probes)
 #                 + cells PER_CELL),   s = itemsize / 8, probes: the scene's (SceneSize)
-BASE_BYTES = 850e6     # interpreter, jax, XLA's compiler and the compiled programs (measured:
-                       # swirl2d with 121 particles peaks at 857 MB)
+BASE_BYTES = 550e6     # interpreter, jax, XLA's compiler and the compiled programs (measured:
+                       # swirl2d with 121 particles peaks at 557 MB)
 PER_PARTICLE = 2000.0  # state, scene data, snapshots, probe rows: per particle (active or a slot)
-PER_SLOT = 100.0       # per particle and slot of its skin neighbour list (the list, the tight list,
-                       # the pair geometry and the step's pair temporaries)
-PER_BUILD_SLOT = 55.0  # per particle and slot of the first, generous build in neighbors.allocate
-                       # (3^d cells x a full cell each; its numpy distance check is the peak)
-PER_CELL = 900.0       # per gas-grid cell (staggered velocity, pressure, the projection's work;
-                       # jet3d at 16 and 24 cells/mm: +127 MB for +138752 cells)
-GAS_BASE_BYTES = 250e6  # a run with a gas grid: jax-cfd and the coupled program (jet3d)
+PER_SLOT = 183.0       # per particle and slot of its skin neighbour list (the list, the tight list,
+                       # the pair geometry and the step's pair temporaries; refitted after the
+                       # blocked neighbour search of issue 15: 3D ~24 kB per particle)
+PER_BUILD_SLOT = 0.0   # per particle and slot of neighbors.allocate's measuring pass: 0 since it
+                       # runs block by block (constant memory; it was 55 B with the generous build)
+PER_CELL = 1060.0      # per gas-grid cell (staggered velocity, pressure, the projection's work;
+                       # jet3d at 16 and 24 cells/mm: +147 MB for +138752 cells)
+GAS_BASE_BYTES = 680e6  # a run with a gas grid: jax-cfd and the coupled program (jet3d)
 PER_PARTICLE_HELD = 150.0  # per particle of a built, idle member of a sweep (State + SceneData
                            # arrays: measured 105 B in 2D, 137 B in 3D)
 
