@@ -19,7 +19,7 @@ an overflow, so the integrator re-allocates a larger box.  It needs every slot a
 the ~8 s ``import jax_md``; measured against ``hash`` in docs/dependencies.md.
 
 Periodic axes (``period``, per axis a box length L or 0): positions are never wrapped; every pair
-displacement is the minimum image (``displacement``), the cells along a periodic axis are
+displacement component is the minimum image (``minimum_image``), the cells along a periodic axis are
 L/floor(L/cutoff) wide and their index is taken modulo floor(L/cutoff) (>= 3, so no pair is found
 twice), and only the fixed frame of ``_frames`` is used (a rotation or stretch does not map the
 periodic images onto each other).
@@ -60,17 +60,9 @@ class NeighborList:
     period: tuple = dataclasses.field(default=(), metadata=dict(static=True))  # () or per axis L/0
 
 
-def displacement(xj, xi, period=()):
-    """r_ij = x_j - x_i, along each periodic axis (period[a] = L > 0) its minimum image
-    x - L round(x / L) (Allen & Tildesley 1987, sec. 1.5.3); ``period`` () or 0: free axes."""
-    d = xj - xi
-    if not any(period):
-        return d
-    return jnp.stack([minimum_image(d[..., a], L) for a, L in enumerate(period)], axis=-1)
-
-
 def minimum_image(da, L):
-    """The minimum image of a coordinate difference along an axis of period L (0: none)."""
+    """The minimum image x - L round(x / L) of a coordinate difference along an axis of period L
+    (Allen & Tildesley 1987, sec. 1.5.3); L = 0: a free axis, unchanged."""
     return da - L * jnp.round(da / L) if L else da
 
 
@@ -428,6 +420,9 @@ def _check(nbrs: NeighborList, position, active, velocity=None, dt=0.0):
     return jax.lax.cond((best_count > 0) & possible, search, lambda: best_count == 0)
 
 
+_rebuild_jit = jax.jit(_rebuild)   # one cache for every allocate (not a new jit per call)
+
+
 def update(nbrs: NeighborList, position, active, force=False, velocity=None,
            dt=0.0) -> NeighborList:
     """Rebuild if the list may miss a pair within r_search now or, with ``velocity`` and
@@ -485,17 +480,17 @@ def allocate(position, active, r_search, skin, capacity_factor=1.5, backend="has
         bucket_capacity=bcap, table_size=table, tight_capacity=min(tcap, cap), backend=backend,
         origin=jnp.zeros(d, position.dtype), md=None, box_size=(), factor=capacity_factor,
         period=period)
-    return jax.jit(_rebuild)(nbrs, position, active)
+    return _rebuild_jit(nbrs, position, active)
 
 
-def _tight_count(idx, position, r_search, period=()):
-    """Largest number of neighbours within r_search (no skin) in a built list."""
+def _tight_count(idx, position, r_search):
+    """Largest number of neighbours within r_search (no skin) in a built list (the jax_md
+    backend's: no periodic axes)."""
     n = position.shape[0]
     jj = np.asarray(idx)
     valid = jj < n
     pos = np.asarray(position)
-    rij = displacement(jnp.asarray(pos[np.where(valid, jj, 0)]), jnp.asarray(pos[:, None, :]), period)
-    dist = np.linalg.norm(np.asarray(rij), axis=-1)
+    dist = np.linalg.norm(pos[np.where(valid, jj, 0)] - pos[:, None, :], axis=-1)
     return int(np.max(np.sum(valid & (dist < r_search), axis=1), initial=0))
 
 
