@@ -1,6 +1,7 @@
 """The free surface (mpsjax.surface, pressure.surface_penalty) and particle shifting: detection on
 lattices, the smooth Dirichlet condition against the hard switch, pressure continuity across the
 threshold, shifting's effect on a clustered pair."""
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -92,25 +93,28 @@ def test_smooth_surface_pressure_is_continuous_as_a_particle_crosses_the_thresho
     model = type("M", (), dict(lc_n=op.lattice_constants(k, 2.1, 1.0, 2), surface_threshold=0.97,
                                surface_detection="number_density", kernel=k, re_n=2.1,
                                spacing=1.0))()
-    history = {0.0: [], 0.5: []}
-    for shift in np.linspace(-0.6, 0.0, 200):   # the top particle moves down into the block
-        x = x0.copy()
-        x[top, 1] += shift
-        p, a, n, lc = _ppe(x)
-        m = surface.margin(model, p, n, p.valid)
-        for width in history:
-            s = surface.indicator(m, width)
-            b = jnp.ones(len(x))
-            un = jnp.ones(len(x), bool)
-            if width == 0:
-                un = ~(m > 0)
-                sol, info = pressure.solve(a, p.j, un, jnp.where(un, b, 0.0), jnp.zeros(len(x)),
-                                           1e-12, 3000)
-            else:
-                sol, info = pressure.solve(a, p.j, un, (1 - s) * b, jnp.zeros(len(x)), 1e-12, 3000,
-                                           penalty=pressure.surface_penalty(a, s))
-            assert bool(info.converged)
-            history[width].append(float(sol[below]))
+    # one skin list for every shift (only the top particle moves, by at most 0.6 < skin), one
+    # jitted evaluation mapped over the 200 shifts
+    nb = neighbors.allocate(x0, np.ones(len(x0), bool), 2.1, 0.7)
+    lc = op.lattice_constants(k, 2.1, 1.0, 2)
+
+    def below_pressure(shift):
+        x = jnp.asarray(x0).at[top, 1].add(shift)
+        p = op.pairs(x, nb.idx, jnp.ones(len(x0), bool), 100.0)
+        a = op.laplacian_coefficients("hl", p, k, 2.1, lc, p.valid)
+        m = surface.margin(model, p, op.number_density(p, k, 2.1), p.valid)
+        b, zero = jnp.ones(len(x0)), jnp.zeros(len(x0))
+        un = ~(m > 0)
+        hard, ih = pressure.solve(a, p.j, un, jnp.where(un, b, 0.0), zero, 1e-12, 3000)
+        s = surface.indicator(m, 0.5)
+        soft, i_s = pressure.solve(a, p.j, jnp.ones(len(x0), bool), (1 - s) * b, zero, 1e-12,
+                                   3000, penalty=pressure.surface_penalty(a, s))
+        return hard[below], soft[below], ih.converged & i_s.converged
+
+    hard, soft, ok = jax.jit(lambda sh: jax.lax.map(below_pressure, sh))(
+        jnp.linspace(-0.6, 0.0, 200))   # the top particle moves down into the block
+    assert bool(jnp.all(ok))
+    history = {0.0: np.asarray(hard), 0.5: np.asarray(soft)}
     jump_hard = np.abs(np.diff(history[0.0])).max()
     jump_soft = np.abs(np.diff(history[0.5])).max()
     assert jump_hard > 0.05 * np.abs(history[0.0]).max()       # the switch flips at least once
