@@ -20,6 +20,7 @@ from .errors import SizeWarning
 from .scenes import SCENES
 from .scheme import Scheme, SchemeError
 from .surface import DEFAULT_THRESHOLD, DETECTIONS
+from .surface_tension import CURVATURES
 
 
 # The schema: section -> key -> default.  ``None`` means "the scene decides".
@@ -66,6 +67,9 @@ DEFAULTS = {
         "sound_speed": None,         # c_s [m/s]; None = 10 x the scene's velocity scale
         "distance_ratio": 0.99,      # the 0.99 l0 switch of eq. 18
         "switch_width": 0.0,         # ... blended over this many l0 (0 = the paper's switch)
+    },
+    "surface_tension": {             # effect 'surface_tension' (mpsjax/surface_tension.py)
+        "curvature": "colour_fit",   # colour_fit | kernel_gradient (docs/two_phase.md)
     },
     "shifting": {                    # effect 'shifting' (mpsjax/shifting.py, Lind et al. 2012)
         "coefficient": 3.0,          # A of D = A l0 |u| dt (docs/method_notes.md)
@@ -388,6 +392,7 @@ def validate(cfg: dict) -> None:
     _num(cfg, "fluid.density", 0, 1e5, lo_open=True)      # kg/m3 (the scales multiply it)
     _num(cfg, "fluid.viscosity", 0, 1e3)                   # m2/s
     _num(cfg, "fluid.surface_tension", 0, 1e3)             # N/m
+    _choice(cfg, "surface_tension.curvature", CURVATURES)
     _num(cfg, "time.t_end", 0, lo_open=True, allow_none=True)
     _num(cfg, "time.courant", 0, 1, lo_open=True, hi_open=True)
     _num(cfg, "time.dt_max", 0, lo_open=True, allow_none=True)

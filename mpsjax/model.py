@@ -47,6 +47,7 @@ class Model:
     ac_switch_width: float = 0.0    # eq. 18's distance switch blended over this many l0
     shifting_max: float = 0.2       # |dr| < shifting_max l0 (effect 'shifting')
     period: tuple = ()              # per axis a periodic box length or 0; () none (neighbors)
+    curvature: str = "colour_fit"   # surface_tension.CURVATURES (effect 'surface_tension')
 
     @property
     def kernel(self) -> kernels.Kernel:

@@ -187,7 +187,7 @@ def correction_matrix(p: Pairs, kernel: Kernel, re, mask, det_min, width=0.0, n0
                    for a in range(d)], -2)
     n = jnp.sum(w, axis=1)
     safe_n = jnp.where(n > 0, n, 1.0)
-    adj, det_m = _adjugate_det(m)
+    adj, det_m = adjugate_det(m)
     det = det_m * (d / safe_n) ** d      # det(d * M / n)
     if width == 0:
         ok = (det > det_min) & (n > 0)
@@ -199,7 +199,7 @@ def correction_matrix(p: Pairs, kernel: Kernel, re, mask, det_min, width=0.0, n0
     return chi[:, None, None] * inv + ((1.0 - chi) * d / n0)[:, None, None] * jnp.eye(d, dtype=m.dtype)
 
 
-def _adjugate_det(m):
+def adjugate_det(m):
     """Adjugate and determinant of a batch of 2x2 or 3x3 matrices in closed form (far faster on
     CPU than batched LU for millions of tiny matrices)."""
     d = m.shape[-1]

@@ -6,14 +6,26 @@ sigma kappa; the usual MPS free-surface treatment of capillarity, e.g. Nomura et
 particle curvature).  The interior pressure then carries the jump by construction, and the
 pressure gradient along the surface (high at convex corners, low on flat sides) rounds a drop.
 
-Curvature of free-surface particle i (module functions, pairs at r*, fluid neighbours only):
-  * outward normal nhat_i = -g_i/|g_i|, g_i = sum_j w(r_ij) r_ij/r_ij summed once more over the
-    neighbours (smoothed colour-function gradient; g points into the liquid);
-  * a weighted least-squares fit of the free-surface neighbours j (and i itself) in the frame
-    of nhat_i:  eta = a + b . xi - (c/2) |xi|^2,  xi = P_i r_ij (tangential), eta = nhat_i . r_ij,
-    weights w(r_ij); kappa_i = (d - 1) c  (c = 1/R for a circle, a sphere gives 2/R);
-  * kappa averaged over i and its free-surface neighbours (weights w, ``SMOOTHING`` passes) and
-    clipped to |kappa| <= 1/l0 (a particle cannot resolve a smaller radius).
+Curvature of free-surface particle i (pairs at r*, fluid neighbours only), two models
+(``CURVATURES``, setting ``surface_tension.curvature``; docs/two_phase.md):
+  * ``colour_fit``: outward normal nhat_i = -g_i/|g_i|, g_i = sum_j w(r_ij) r_ij/r_ij (the
+    kernel-weighted colour gradient; g points into the liquid); kappa_i = (d - 1)
+    sum_j w (nhat_j - nhat_i) . xi_ij / sum_j w |xi_ij|^2 over the free-surface neighbours
+    (xi = P_i r_ij the tangential part: a scalar tangential fit of div nhat).  On a strained
+    lattice its normals rotate 1.6-1.8 x the exact amount (the w/r weights, smoothed), and in 3D
+    the scalar fit weights the principal curvatures by the neighbours' directions;
+  * ``kernel_gradient``: g_i = -sum_j w'(r_ij) r_ij/r_ij, the SPH colour gradient
+    sum_j V_j (c_j - c_i) grad W_ij (Brackbill, Kothe & Zemach 1992; Morris 2000, Int. J. Numer.
+    Meth. Fluids 33, 333, eq. 10) with c = 1 in the liquid and 0 on the missing lattice sites
+    outside (sum_j grad W_ij = 0 over a complete neighbourhood); kappa_i = tr(A_i Bn_i^-1),
+    A = sum_j w (nhat_j - nhat_i) (x) xi_ij, Bn = sum_j w xi_ij (x) xi_ij + (tr B/(d-1)) nhat nhat:
+    the least-squares tangential gradient of nhat (the renormalised-gradient idea of Randles &
+    Libersky 1996 applied to div nhat: exact for any linear normal field whatever the
+    neighbours' directions); the scalar fit above where the tangential neighbours span < d - 1
+    directions.  In 2D the two fits coincide;
+  * both: g smoothed ``NORMAL_SMOOTHING`` times over the fluid neighbours; kappa averaged over i
+    and its free-surface neighbours (weights w, ``SMOOTHING`` passes), moved to the interface
+    l0/2 outside the centres and clipped to |kappa| <= 1/l0.
 """
 from __future__ import annotations
 
@@ -24,15 +36,30 @@ from .state import FLUID
 
 SMOOTHING = 2
 NORMAL_SMOOTHING = 3
+CURVATURES = ("colour_fit", "kernel_gradient")
+# Bn's determinant (tr B/(d-1))^d times this or less: the tangential neighbours of i span fewer
+# than d - 1 directions (a filament's tip), the scalar fit is used there
+TENSOR_DET_MIN = 0.05
 
 
-def normals(model, pairs, fluid):
-    """Outward unit normal (zero where undefined) from the kernel-weighted colour gradient,
-    smoothed ``NORMAL_SMOOTHING`` times over the fluid neighbours (module docstring)."""
+def _check(method):
+    if method not in CURVATURES:
+        raise ValueError(f"surface_tension.curvature: unknown model {method!r} "
+                         f"({' | '.join(CURVATURES)})")
+
+
+def normals(model, pairs, fluid, method="colour_fit"):
+    """Outward unit normal (zero where undefined) of curvature model ``method`` (module
+    docstring), smoothed ``NORMAL_SMOOTHING`` times over the fluid neighbours; and the fluid
+    pair weights w."""
+    _check(method)
     on = pairs.valid & fluid[:, None] & fluid[pairs.j]
     w = jnp.where(on, model.kernel.w(pairs.r, model.re_n), 0.0)
-    e = pairs.rij / pairs.r[..., None]
-    g = jnp.sum(w[..., None] * e, axis=1)
+    if method == "colour_fit":
+        weight = w / pairs.r
+    else:   # the SPH colour gradient -sum w'(r) r_ij/r (Morris 2000 eq. 10), w' <= 0
+        weight = -jnp.where(on, model.kernel.dw(pairs.r, model.re_n), 0.0) / pairs.r
+    g = jnp.sum(weight[..., None] * pairs.rij, axis=1)
     for _ in range(NORMAL_SMOOTHING):
         g = g + jnp.sum(w[..., None] * op.gather(g, pairs), axis=1)
     g2 = jnp.sum(g * g, axis=-1)
@@ -41,19 +68,38 @@ def normals(model, pairs, fluid):
     return jnp.where(ok[:, None], -g / gabs[:, None], 0.0), w
 
 
-def curvature(model, pairs, fluid, surface):
-    """kappa_i on the free-surface fluid particles (0 elsewhere), module docstring."""
+def _divergence(model, pairs, nhat, band, w, tensor):
+    """(div nhat, ok) at the free-surface particles (module docstring): the scalar fit
+    (d - 1) tr A/tr B, or with ``tensor`` tr(A Bn^-1) where Bn is regular; ok where the
+    tangential neighbours carry enough weight."""
     d, l0 = model.dim, model.spacing
-    band = fluid & surface
-    nhat, w = normals(model, pairs, fluid)
-    wb = jnp.where(band[pairs.j] & band[:, None], w, 0.0)
+    wb = jnp.where(band[pairs.j] & band[:, None], w, 0.0)       # free-surface pairs
     en = jnp.sum(pairs.rij * nhat[:, None, :], axis=-1)
     xi = pairs.rij - en[..., None] * nhat[:, None, :]                     # tangential r_ij
     dn = op.gather(nhat, pairs) - nhat[:, None, :]
-    num = jnp.sum(wb * jnp.sum(dn * xi, axis=-1), axis=1)
-    den = jnp.sum(wb * jnp.sum(xi * xi, axis=-1), axis=1)
-    ok = band & (den > 0.25 * l0 ** 2 * jnp.max(w))
-    kappa = jnp.where(ok, (d - 1) * num / jnp.where(ok, den, 1.0), 0.0)
+    tr_a = jnp.sum(wb * jnp.sum(dn * xi, axis=-1), axis=1)
+    tr_b = jnp.sum(wb * jnp.sum(xi * xi, axis=-1), axis=1)
+    ok = band & (tr_b > 0.25 * l0 ** 2 * jnp.max(w))
+    scalar = jnp.where(ok, (d - 1) * tr_a / jnp.where(ok, tr_b, 1.0), 0.0)
+    if not tensor or d == 2:             # in 2D tr(A Bn^-1) = tr A/tr B exactly
+        return scalar, ok
+    a = jnp.einsum("nk,nka,nkb->nab", wb, dn, xi)
+    bn = (jnp.einsum("nk,nka,nkb->nab", wb, xi, xi)
+          + (tr_b / (d - 1))[:, None, None] * nhat[:, :, None] * nhat[:, None, :])
+    adj, det = op.adjugate_det(bn)
+    regular = ok & (det > TENSOR_DET_MIN * (tr_b / (d - 1)) ** d)
+    full = jnp.einsum("nab,nba->n", a, adj) / jnp.where(regular, det, 1.0)
+    return jnp.where(regular, full, scalar), ok
+
+
+def curvature(model, pairs, fluid, surface, method=None):
+    """kappa_i on the free-surface fluid particles (0 elsewhere), module docstring; ``method``
+    one of ``CURVATURES`` (default: the model's ``curvature``)."""
+    method = method or model.curvature
+    d, l0 = model.dim, model.spacing
+    band = fluid & surface
+    nhat, w = normals(model, pairs, fluid, method)
+    kappa, ok = _divergence(model, pairs, nhat, band, w, method == "kernel_gradient")
     w_self = model.kernel.w(jnp.asarray(l0, w.dtype), model.re_n)
     for _ in range(SMOOTHING):
         ws = jnp.where(ok[pairs.j] & ok[:, None], w, 0.0)

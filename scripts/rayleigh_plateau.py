@@ -11,6 +11,7 @@ reporting r_neck, n_droplets, n_satellites and the volume change.  Prints tables
     python scripts/rayleigh_plateau.py --spacing 6.25e-5            # a/4 (minutes)
     python scripts/rayleigh_plateau.py --spacing 3.125e-5 --ka 0.5 0.7 0.9 1.2 --pinch
     python scripts/rayleigh_plateau.py --curvature 6.25e-5 3.125e-5   # the initial curvature only
+    python scripts/rayleigh_plateau.py --set surface_tension.curvature=corrected   # another model
 """
 from __future__ import annotations
 
@@ -47,7 +48,7 @@ def fit_cosh(t, ratio, ratio_max, t_max):
     return float(fine[int(np.argmin([np.sum((np.cosh(w * t) - ratio) ** 2) for w in fine]))])
 
 
-def curvature_response(spacings, kas, eps=0.05):
+def curvature_response(spacings, kas, overrides=(), eps=0.05):
     """The surface curvature of the initial column (no time step): least-squares
     kappa = k0 + k1 cos kz over the free-surface particles, against theory k0 a = 1 and
     k1 a/eps = (ka)^2 - 1 (the driving of the instability: kappa = 1/R - R'' to first order)."""
@@ -57,7 +58,7 @@ def curvature_response(spacings, kas, eps=0.05):
         for ka in kas:
             cfg = mpsjax.load_config(str(CONFIG), [f"particles.spacing={l0}",
                                                    f"geometry.wavenumber={ka}",
-                                                   f"geometry.amplitude={eps}"])
+                                                   f"geometry.amplitude={eps}", *overrides])
             b = mpsjax.build(cfg)
             m, s = b.model, b.state
             a = cfg["geometry"]["radius"]
@@ -94,15 +95,18 @@ def main():
     ap.add_argument("--json", type=str, default=None)
     ap.add_argument("--curvature", type=float, nargs="*", default=None,
                     help="only the initial column's curvature at these spacings")
+    ap.add_argument("--set", nargs="*", default=[],
+                    help="config overrides key=value (e.g. surface_tension.curvature=corrected)")
     a = ap.parse_args()
     if a.curvature:
-        return curvature_response(a.curvature, a.ka)
+        return curvature_response(a.curvature, a.ka, a.set)
     base = mpsjax.load_config(str(CONFIG))
     rad, sigma, rho = (base["geometry"]["radius"], base["fluid"]["surface_tension"],
                        base["fluid"]["density"])
     l0 = a.spacing
     dt = a.dt_max or 0.6 * math.sqrt(rho * l0 ** 3 / (2 * math.pi * sigma))  # Brackbill et al. 1992
-    common = [f"particles.spacing={l0}", f"time.dt_max={dt}", f"geometry.amplitude={a.amplitude}"]
+    common = [f"particles.spacing={l0}", f"time.dt_max={dt}", f"geometry.amplitude={a.amplitude}",
+              *a.set]
     tc = math.sqrt(rho * rad ** 3 / sigma)
     out = {"spacing": l0, "dt_max": dt, "growth": [], "pinch": None}
     print(f"a = {rad} m, l0 = a/{rad / l0:.3g}, eps = {a.amplitude}, dt_max = {dt:.3g} s, "
