@@ -31,18 +31,21 @@ def _config(extra=(), length=0.012, effects="[viscosity, surface_tension]", sigm
 
 
 
-def _curvature_and_surface(model, s):
-    """(kappa, free-surface mask) of the particles of State ``s`` (numpy arrays)."""
-    nb = neighbors.allocate(s.position, s.active, model.r_search, 0.0)
+def _curvature_and_surface(model, s, method=None, normals=False):
+    """(kappa, free-surface mask) of the particles of State ``s`` (numpy arrays), curvature
+    model ``method`` (default the model's); with ``normals`` also the unit normals."""
+    nb = neighbors.allocate(s.position, s.active, model.r_search, 0.0, period=model.period)
 
     @jax.jit
     def go(pos, idx, active):
-        pr = op.pairs(pos, idx, active, model.far)
+        pr = op.pairs(pos, idx, active, model.far, model.period)
         surf = op.free_surface(op.number_density(pr, model.kernel, model.re_n), model.lc_n.n0,
                                model.surface_threshold)
-        return surface_tension.curvature(model, pr, active, surf), surf
+        kappa = surface_tension.curvature(model, pr, active, surf, method)
+        return kappa, surf, surface_tension.normals(model, pr, active, method or model.curvature)[0]
 
-    return tuple(np.asarray(a) for a in go(s.position, nb.idx, s.active))
+    out = tuple(np.asarray(a) for a in go(s.position, nb.idx, s.active))
+    return out if normals else out[:2]
 
 def test_dirichlet_values_match_dense_solve():
     """pressure.solve(known=): the solution equals the dense solve of -<lap p> = rhs on the
@@ -99,6 +102,68 @@ def test_curvature_of_lattice_discs():
     assert np.all(kappa[surf] > 0) and np.all(kappa[~surf] == 0)
 
 
+def _strained_ellipse_response(method):
+    """oscillating_drop2d's initial drop (the lattice disc stretched to x (1 + eps), y/(1 + eps),
+    eps = 0.05, 177 particles) against the same particles unstretched: the change of the
+    normals' angle and of kappa R on the free-surface particles, least-squares amplitudes of
+    sin 2 theta / cos 2 theta relative to the exact ones (normal rotation eps sin 2 theta0 at
+    the material angle theta0; curvature 3 eps cos 2 theta): the lattice's staircase, the
+    same in both, cancels."""
+    b = mpsjax.build(mpsjax.load_config(ROOT / "configs" / "oscillating_drop2d.yaml"))
+    eps = b.config["geometry"]["amplitude"]
+    x1 = np.asarray(b.state.position)
+    x0 = x1 / np.array([1 + eps, 1 / (1 + eps)])
+    shift = np.array([50 * L0, 0.0])          # both drops in one state, far apart: one compile
+    x = np.concatenate([x1, x0 + shift])
+    k, s, n = _curvature_and_surface(b.model, make_state(x, 0 * x, np.full(len(x), FLUID),
+                                                         jnp.float64), method, True)
+    m = len(x1)
+    k1, s1, n1, k0, s0, n0 = k[:m], s[:m], n[:m], k[m:], s[m:], n[m:]
+    both = s1 & s0
+    th0 = np.arctan2(x0[:, 1], x0[:, 0])[both]
+    turn = np.angle((n1[:, 0] + 1j * n1[:, 1]) / (n0[:, 0] + 1j * n0[:, 1]))[both]
+    exact_n = np.arctan2(x1[:, 1] * (1 + eps) ** 2, x1[:, 0] / (1 + eps) ** 2)[both] - th0
+    radius = math.sqrt(len(x1) / math.pi) * L0
+    fit = lambda basis, y: np.linalg.lstsq(basis, y, rcond=None)[0]    # noqa: E731
+    rot = fit(np.sin(2 * th0)[:, None], turn)[0] / fit(np.sin(2 * th0)[:, None], exact_n)[0]
+    c2 = fit(np.column_stack([np.ones_like(th0), np.cos(2 * th0)]), (k1 - k0)[both] * radius)[1]
+    return rot, c2 / (3 * eps)
+
+
+def test_strained_lattice_does_not_rotate_kernel_gradient_normals():
+    """A uniformly strained lattice (the mode-2 drop's initial state): the kernel_gradient
+    normals turn by the exact rotation of the ellipse's normals within 10 % (measured 1.00;
+    colour_fit 1.80: it reads the strain as curvature), and its mode-2 curvature c2 is 3 eps
+    within 20 % (measured 0.81: the smoothing passes and the l0/2 offset, 0.94 for the
+    interface itself, take the rest; colour_fit 1.26)."""
+    rot, c2 = _strained_ellipse_response("kernel_gradient")
+    assert abs(rot - 1) < 0.10, rot
+    assert abs(c2 - 1) < 0.20, c2
+    rot_old, c2_old = _strained_ellipse_response("colour_fit")
+    assert abs(rot_old - 1) > 3 * abs(rot - 1) and abs(c2_old - 1) > abs(c2 - 1), (rot_old, c2_old)
+
+
+@pytest.mark.parametrize("ka", [0.7, 1.2])
+def test_column_curvature_response_sign(ka):
+    """The initial Rayleigh-Plateau column at a/4 (rayleigh_plateau3d, eps = 0.05): the
+    least-squares kappa = kappa0 + kappa1 cos kz over the surface particles of the
+    kernel_gradient model has kappa1 a/eps of the sign of
+    (ka)^2 - 1 (the instability's drive: unstable at 0.7, stable at 1.2) within 0.2 of it
+    (measured -0.52 / +0.31 against -0.51 / +0.44; colour_fit -0.63 / +0.93); kappa0 a = 1
+    within 10 % (measured 1.07 at ka = 0.7: a = 4 l0)."""
+    cfg = mpsjax.load_config(ROOT / "configs" / "rayleigh_plateau3d.yaml", overrides=[
+        "particles.spacing=6.25e-5", f"geometry.wavenumber={ka}", "geometry.amplitude=0.05",
+        "surface_tension.curvature=kernel_gradient"])
+    b = mpsjax.build(cfg)
+    a = cfg["geometry"]["radius"]
+    kappa, surf = _curvature_and_surface(b.model, b.state)
+    c = np.cos(ka / a * np.asarray(b.state.position)[surf, 2])
+    k0, k1 = np.linalg.lstsq(np.column_stack([np.ones_like(c), c]), kappa[surf], rcond=None)[0]
+    theory = ka * ka - 1
+    assert abs(k0 * a - 1) < 0.10, k0 * a
+    assert np.sign(k1) == np.sign(theory) and abs(k1 * a / 0.05 - theory) < 0.2, k1 * a / 0.05
+
+
 def _surface_spread(state):
     x = np.asarray(state.position)
     r = np.linalg.norm(x - x.mean(0), axis=1)
@@ -151,6 +216,9 @@ def test_config_errors():
         _config(effects="[viscosity]")
     with pytest.raises(ConfigError, match="unknown effect"):
         _config(effects="[surface_tensoin]", sigma=0.0)
+    with pytest.raises(ConfigError, match="surface_tension.curvature: must be one of "
+                       "colour_fit | kernel_gradient, got 'kernel'"):
+        _config(["surface_tension.curvature=kernel"])
 
 
 def test_curvature_of_a_lattice_ball_3d():
