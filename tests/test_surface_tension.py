@@ -219,6 +219,8 @@ def test_config_errors():
     with pytest.raises(ConfigError, match="surface_tension.curvature: must be one of "
                        "colour_fit | kernel_gradient, got 'kernel'"):
         _config(["surface_tension.curvature=kernel"])
+    with pytest.raises(ConfigError, match="surface_tension.curvature: is 'kernel_gradient' but"):
+        _config(["surface_tension.curvature=kernel_gradient"], effects="[viscosity]", sigma=0.0)
 
 
 def test_curvature_of_a_lattice_ball_3d():
