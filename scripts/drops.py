@@ -12,6 +12,7 @@
     python scripts/drops.py relax --scene drop_relax2d --spacing 1e-3 7.5e-4 6e-4
     python scripts/drops.py relax --scene drop_relax3d --spacing 1e-3 8e-4
     python scripts/drops.py oscillate --set fluid.viscosity=1e-4
+    python scripts/drops.py oscillate --set surface_tension.curvature=kernel_gradient particles.spacing=7.5e-4
 """
 from __future__ import annotations
 

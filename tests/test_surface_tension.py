@@ -201,8 +201,9 @@ def test_zero_sigma_changes_nothing_and_absent_effect_is_not_traced():
     assert float(g1) > 0.0
 
 
-def test_float32_step_is_finite():
-    b = mpsjax.build(_config(["precision=float32"]))
+@pytest.mark.parametrize("curvature", ["colour_fit", "kernel_gradient"])
+def test_float32_step_is_finite(curvature):
+    b = mpsjax.build(_config(["precision=float32", f"surface_tension.curvature={curvature}"]))
     nb = neighbors.allocate(b.state.position, b.state.active, b.model.r_search, 0.5 * L0)
     s, info = jax.jit(lambda p, s: b.step(p, s, nb.idx, 1e-4))(b.params, b.state)
     assert s.pressure.dtype == jnp.float32 and bool(jnp.all(jnp.isfinite(s.pressure)))
