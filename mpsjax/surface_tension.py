@@ -16,7 +16,7 @@ Curvature of free-surface particle i (pairs at r*, fluid neighbours only), two m
     the scalar fit weights the principal curvatures by the neighbours' directions;
   * ``kernel_gradient``: g_i = -sum_j w'(r_ij) r_ij/r_ij, the SPH colour gradient
     sum_j V_j (c_j - c_i) grad W_ij (Brackbill, Kothe & Zemach 1992; Morris 2000, Int. J. Numer.
-    Meth. Fluids 33, 333, eq. 10) with c = 1 in the liquid and 0 on the missing lattice sites
+    Meth. Fluids 33, 333) with c = 1 in the liquid and 0 on the missing lattice sites
     outside (sum_j grad W_ij = 0 over a complete neighbourhood); kappa_i = tr(A_i Bn_i^-1),
     A = sum_j w (nhat_j - nhat_i) (x) xi_ij, Bn = sum_j w xi_ij (x) xi_ij + (tr B/(d-1)) nhat nhat:
     the least-squares tangential gradient of nhat (the renormalised-gradient idea of Randles &
@@ -57,7 +57,7 @@ def normals(model, pairs, fluid, method="colour_fit"):
     w = jnp.where(on, model.kernel.w(pairs.r, model.re_n), 0.0)
     if method == "colour_fit":
         weight = w / pairs.r
-    else:   # the SPH colour gradient -sum w'(r) r_ij/r (Morris 2000 eq. 10), w' <= 0
+    else:   # the SPH colour gradient -sum w'(r) r_ij/r (Morris 2000), w' <= 0
         weight = -jnp.where(on, model.kernel.dw(pairs.r, model.re_n), 0.0) / pairs.r
     g = jnp.sum(weight[..., None] * pairs.rij, axis=1)
     for _ in range(NORMAL_SMOOTHING):
