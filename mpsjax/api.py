@@ -21,6 +21,7 @@ import yaml
 from . import checkpoint as ckpt
 from . import coupling
 from . import distributed
+from . import inflow as inflow_mod
 from . import driver
 from . import io as mio
 from . import neighbors
@@ -120,6 +121,10 @@ def build(cfg: dict) -> Built:
                          cfg["anticlustering"]["alpha"], cfg["anticlustering"]["beta"], cs, dtype,
                          surface_tension=cfg["fluid"]["surface_tension"],
                          shifting=cfg["shifting"]["coefficient"])
+    if "inflow" in effects:   # the forced jet's traced exit-velocity modulation
+        per = cfg["inflow"]["perturbation"]
+        params = {**params, **jax.device_put(inflow_mod.perturbation_params(
+            float(per["amplitude"]), float(per["frequency"]), dtype))}
     state = make_state(data.position, data.velocity, data.kind, dtype,
                        active=data.active)   # inflow: inactive slots
     # initial number density (n^k of the first step, and (n_i)_s of eq. 11)

@@ -116,6 +116,12 @@ DEFAULTS = {
         "sponge_rate": 4.0e5,        # ... its relaxation rate [1/s]
         "reference_pressure": 0.0,   # [Pa] added to the written gas pressure (incompressible gas)
     },
+    "inflow": {                      # effect 'inflow': the nozzle's exit velocity (mpsjax/inflow.py)
+        "perturbation": {            # forced jet: u(t) = U (1 + amplitude sin 2 pi frequency t)
+            "amplitude": 0.0,        # eps0, relative velocity amplitude in [0, 1)
+            "frequency": 0.0,        # f [Hz]; > 0 when amplitude > 0
+        },
+    },
     "coupling": {                    # effect 'gas': the regions of the paper's Fig. 12 (coupling.py)
         "alpha_large": 0.5,          # liquid volume fraction above which: large interface (IB)
         "free_ratio": 0.3,           # surface particle with n < free_ratio n0: free particle (drag)
@@ -462,6 +468,7 @@ def _validate_rest(cfg: dict) -> None:
     _tool_sections(cfg)
     scene = SCENES[cfg["scene"]]
     _gas_section(cfg, scene)
+    _inflow_section(cfg, scene)
     scene.check(cfg)
     effects = cfg["effects"] if cfg["effects"] is not None else list(scene.effects)
     if cfg["fluid"]["surface_tension"] > 0 and "surface_tension" not in effects:
@@ -581,6 +588,30 @@ def _surface_section(cfg) -> None:
             if v != DEFAULTS["shifting"][k]:
                 raise ConfigError(f"shifting.{k}: is set but 'shifting' is not in effects "
                                   "(it would be ignored)")
+
+
+def _inflow_section(cfg, scene) -> None:
+    """``inflow.perturbation``: a section with amplitude in [0, 1) and frequency >= 0 (> 0 with
+    an amplitude; ``inflow.perturbation_params``), only on scenes with the 'inflow' effect."""
+    per = cfg["inflow"]["perturbation"]
+    if not isinstance(per, dict):
+        raise ConfigError(f"inflow.perturbation: expected a section (amplitude, frequency), got {per!r}")
+    for k in per:
+        if k not in DEFAULTS["inflow"]["perturbation"]:
+            raise ConfigError(f"inflow.perturbation.{k}: unknown key"
+                              f"{_suggest(k, DEFAULTS['inflow']['perturbation'])}")
+    for k, v in DEFAULTS["inflow"]["perturbation"].items():
+        per.setdefault(k, v)
+    _num(cfg, "inflow.perturbation.amplitude", 0, 1, hi_open=True)
+    _num(cfg, "inflow.perturbation.frequency", 0, 1e9)
+    if per["amplitude"] > 0 and per["frequency"] == 0:
+        raise ConfigError(f"inflow.perturbation.frequency: must be > 0 when "
+                          f"inflow.perturbation.amplitude ({per['amplitude']!r}) is > 0")
+    if "inflow" not in scene.effects:
+        for k, v in per.items():
+            if v != DEFAULTS["inflow"]["perturbation"][k]:
+                raise ConfigError(f"inflow.perturbation.{k}: is set but scene {scene.name} has "
+                                  "no 'inflow' effect (it would be ignored)")
 
 
 def _gas_section(cfg, scene) -> None:

@@ -88,7 +88,7 @@ class CoupledInfo:
 
 def droplet_diameter(volume, dim):
     """Equal-volume sphere (3D) or equal-area disc (2D) diameter of a particle volume l0^d."""
-    return (6.0 * volume / math.pi) ** (1.0 / 3.0) if dim == 3 else math.sqrt(4.0 * volume / math.pi)
+    return (6.0 * volume / math.pi) ** (1.0 / 3.0) if dim == 3 else (4.0 * volume / math.pi) ** 0.5
 
 
 def schiller_naumann_tau(rho_l, d, rho_g, mu_g, speed):

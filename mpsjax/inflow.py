@@ -15,6 +15,13 @@ At most one layer per step (u dt < l0, the Courant limit); a step that would nee
 that finds too few free slots, is reported (``InflowInfo.missed`` / ``out_of_slots``): the run
 is then invalid.  The caller must rebuild the neighbour list after a step that activated
 particles (``with_inflow`` forces it: ``neighbors.update(force=...)``).
+
+Forced jet (``inflow.perturbation``): the exit velocity is modulated,
+u(t) = U (1 + eps0 sin 2 pi f t) (Rayleigh 1879; Goedde & Yuen 1970; Eggers & Villermaux 2008,
+sec. 5.3 forced jets), with eps0 = ``params["inflow_amplitude"]`` and f =
+``params["inflow_frequency"]`` traced (a new forcing compiles nothing, and the plug positions are
+differentiable in both).  Over a step the plug moves by dt u(t^n + dt/2) (midpoint rule), which
+is also its velocity.
 """
 from __future__ import annotations
 
@@ -154,23 +161,51 @@ class InflowInfo:
     out_of_slots: jax.Array   # () bool: too few inactive slots for the layer
 
 
+# the traced parameters of the forcing (``perturbation_params``; absent: no forcing)
+PERTURBATION = {"amplitude": "inflow_amplitude", "frequency": "inflow_frequency"}
+
+
+def perturbation_params(amplitude: float, frequency: float, dtype) -> dict:
+    """The forcing's entries of the parameter pytree: {inflow_amplitude, inflow_frequency}."""
+    if not (0.0 <= amplitude < 1.0):
+        raise ConfigError(f"inflow.perturbation.amplitude: must be in [0, 1) (the exit velocity "
+                          f"U (1 + amplitude sin 2 pi f t) stays > 0), got {amplitude!r}")
+    if not (frequency >= 0.0 and math.isfinite(frequency)):
+        raise ConfigError(f"inflow.perturbation.frequency: must be a finite number >= 0 [Hz], "
+                          f"got {frequency!r}")
+    if amplitude > 0 and frequency == 0:
+        raise ConfigError("inflow.perturbation.frequency: must be > 0 when "
+                          f"inflow.perturbation.amplitude ({amplitude!r}) is > 0")
+    return {PERTURBATION["amplitude"]: np.asarray(amplitude, dtype),
+            PERTURBATION["frequency"]: np.asarray(frequency, dtype)}
+
+
+def exit_velocity(nozzle: Nozzle, params, t):
+    """u(t) = U (1 + eps0 sin 2 pi f t) (the forced jet; U without the forcing parameters)."""
+    if PERTURBATION["amplitude"] not in params:
+        return jnp.asarray(nozzle.velocity, jnp.result_type(t))
+    eps0, f = params[PERTURBATION["amplitude"]], params[PERTURBATION["frequency"]]
+    return nozzle.velocity * (1.0 + eps0 * jnp.sin(2.0 * math.pi * f * t))
+
+
 def init_state(nozzle: Nozzle, dtype) -> InflowState:
     return InflowState(upstream=jnp.asarray(nozzle.exit - (nozzle.channel_layers - 0.5)
                                             * nozzle.spacing, dtype))
 
 
 def make_inflow(nozzle: Nozzle, n0: float):
-    """Return ``apply(old, new, istate, dt) -> (state, istate, InflowInfo)``: after a step from
-    ``old`` to ``new``, drive the channel fluid as a plug at u and activate the next layer when
-    it is due (module docstring).  ``n0``: the interior number density (n, n_init of new
-    particles)."""
-    ax, u, l0 = nozzle.axis, nozzle.velocity, nozzle.spacing
+    """Return ``apply(params, old, new, istate, dt) -> (state, istate, InflowInfo)``: after a
+    step from ``old`` to ``new``, drive the channel fluid as a plug at u (``exit_velocity`` at
+    the step's midpoint) and activate the next layer when it is due (module docstring).
+    ``n0``: the interior number density (n, n_init of new particles)."""
+    ax, l0 = nozzle.axis, nozzle.spacing
     layer = nozzle.layer(0.0)
     start = nozzle.inlet + 0.5 * l0
     k = nozzle.per_layer
 
-    def apply(old: State, new: State, ist: InflowState, dt):
+    def apply(params, old: State, new: State, ist: InflowState, dt):
         dtype = new.position.dtype
+        u = exit_velocity(nozzle, params, old.time + 0.5 * dt).astype(dtype)
         e = jnp.zeros(nozzle.dim, dtype).at[ax].set(1.0)
         fluid = old.active & (old.kind == FLUID)
         driven = fluid & (old.position[:, ax] < nozzle.exit)
@@ -212,7 +247,7 @@ def with_inflow(step, inflow, liquid=lambda c: c, with_liquid=lambda c, s: s):
     def advance(params, c, ist, nb, dt):
         st = liquid(c)
         stepped, info = step(params, c, nb.idx, dt, nb.tight_capacity)
-        st_new, ist, finfo = inflow(st, liquid(stepped), ist, dt)
+        st_new, ist, finfo = inflow(params, st, liquid(stepped), ist, dt)
         nb = neighbors.update(nb, st_new.position, st_new.active, force=finfo.injected > 0)
         return with_liquid(stepped, st_new), stepped, ist, nb, info, finfo
     return advance

@@ -19,7 +19,7 @@ import numpy as np
 
 from . import gas as gas_mod
 from . import operators as op
-from .coupling import CouplingConfig, liquid_fraction
+from .coupling import CouplingConfig, droplet_diameter, liquid_fraction
 from .effects import STRUCTURAL
 from .errors import ConfigError
 from .inflow import Nozzle
@@ -548,30 +548,71 @@ def clusters(state: State, idx, radius, far, period=()):
     return lab, fluid & (lab == ids)
 
 
+def body_sizes(lab, fluid):
+    """Fluid particles per cluster, indexed by the cluster's root (``clusters``' labels)."""
+    n = lab.shape[0]
+    return jnp.zeros(n + 1, jnp.int32).at[lab].add(fluid.astype(jnp.int32))[:n]
+
+
+def split_bodies(root, detached, size, big):
+    """(droplets, satellites): masks over the cluster roots of the detached bodies with at least
+    ``big`` particles, and of the smaller ones (the one size rule of the column and the jets)."""
+    body = root & detached
+    return body & (size >= big), body & (size < big)
+
+
 def jet_probes(nozzle, gcfg, l0, re, rho_l):
     """The jet probes, each f(CoupledState, n0, idx) -> scalar:
     penetration: furthest liquid from the exit along the jet, max (x - x_exit) + l0/2 (0 at
-    t = 0); n_droplets: connected liquid clusters (links closer than r_e) not attached to the
-    nozzle (no particle inside the channel); gas_speed_max: largest gas speed at the centres
-    of the gas cells (liquid volume fraction < 0.5, outside the nozzle opening upstream of the
-    exit; face values averaged to the centres); momentum_liquid, momentum_gas: along the jet
-    axis (``total_momentum``)."""
+    t = 0); n_droplets / n_satellites: connected liquid clusters (links closer than r_e) not
+    attached to the nozzle (no particle inside the channel) with at least / fewer than one
+    nozzle layer of particles (``Nozzle.per_layer``: the volume w^(d-1) l0; ``split_bodies``);
+    droplet_diameter_mean / droplet_diameter_max: the equal-volume sphere (3D) / equal-area disc
+    (2D) diameter of the droplets' volumes N l0^d (``coupling.droplet_diameter``; 0 without
+    droplets); breakup_length: the intact length, max (x - x_exit) + l0/2 over the liquid still
+    attached to the nozzle (= penetration until the first detachment);
+    gas_speed_max: largest gas speed at the centres of the gas cells (liquid volume fraction
+    < 0.5, outside the nozzle opening upstream of the exit; face values averaged to the
+    centres); momentum_liquid, momentum_gas: along the jet axis (``total_momentum``)."""
     ax, far = nozzle.axis, 10.0 * re
     vp = l0 ** nozzle.dim
+    big = nozzle.per_layer
+
+    def reach(st, mask):
+        """max (x - x_exit) + l0/2 over ``mask`` (0 if empty or upstream)."""
+        return jnp.maximum(jnp.max(jnp.where(mask, st.position[:, ax], -jnp.inf)) - nozzle.exit
+                           + 0.5 * l0, 0.0)
 
     def penetration(cs, n0, idx):
         st = cs.liquid
-        f = st.active & (st.kind == FLUID)
-        return jnp.maximum(jnp.max(jnp.where(f, st.position[:, ax], -jnp.inf)) - nozzle.exit
-                           + 0.5 * l0, 0.0)
+        return reach(st, st.active & (st.kind == FLUID))
 
-    def n_droplets(cs, n0, idx):
+    def bodies(cs, idx):
+        """(attached per particle, droplet roots, satellite roots, sizes)."""
         st = cs.liquid
         lab, root = clusters(st, idx, re, far)
         n = st.position.shape[0]
-        inside = st.active & (st.kind == FLUID) & (st.position[:, ax] < nozzle.exit)
-        attached = jnp.zeros(n + 1, bool).at[lab].max(inside)[:n]
-        return jnp.sum(root & ~attached).astype(st.position.dtype)
+        fluid = st.active & (st.kind == FLUID)
+        inside = fluid & (st.position[:, ax] < nozzle.exit)
+        attached = jnp.zeros(n + 1, bool).at[lab].max(inside)
+        size = body_sizes(lab, fluid)
+        drops, sats = split_bodies(root, ~attached[:n], size, big)
+        return fluid & attached[jnp.minimum(lab, n)], drops, sats, size
+
+    def count(which):
+        return lambda cs, n0, idx: jnp.sum(bodies(cs, idx)[which]).astype(cs.liquid.position.dtype)
+
+    def diameters(cs, idx):
+        _, drops, _, size = bodies(cs, idx)
+        d = droplet_diameter(size.astype(cs.liquid.position.dtype) * vp, nozzle.dim)
+        return jnp.where(drops, d, 0.0), jnp.sum(drops)
+
+    def diameter_mean(cs, n0, idx):
+        d, k = diameters(cs, idx)
+        return jnp.sum(d) / jnp.maximum(k, 1)
+
+    def breakup_length(cs, n0, idx):
+        return reach(cs.liquid, bodies(cs, idx)[0])
 
     centres = gas_mod.cell_coordinates(gcfg)
     in_nozzle = centres[ax] < nozzle.exit    # upstream of the exit plane: nozzle body and
@@ -594,7 +635,11 @@ def jet_probes(nozzle, gcfg, l0, re, rho_l):
     def momentum_gas(cs, n0, idx):
         return gas_mod.momentum(gcfg, cs.gas)[ax]
 
-    return {"penetration": penetration, "n_droplets": n_droplets, "gas_speed_max": gas_speed_max,
+    return {"penetration": penetration, "breakup_length": breakup_length,
+            "n_droplets": count(1), "n_satellites": count(2),
+            "droplet_diameter_mean": diameter_mean,
+            "droplet_diameter_max": lambda cs, n0, idx: jnp.max(diameters(cs, idx)[0]),
+            "gas_speed_max": gas_speed_max,
             "momentum_liquid": momentum_liquid, "momentum_gas": momentum_gas}
 
 
@@ -700,9 +745,8 @@ def column_probes(a, k, waves, length, hz, vp, n_fluid, re):
         first = jnp.full(n + 1, length, z.dtype).at[ls].min(zs)
         last = jnp.zeros(n + 1, z.dtype).at[ls].max(zs)
         gap = jnp.maximum(gap, first + length - last)[:n]     # the gap across z = 0
-        size = jnp.zeros(n + 1, jnp.int32).at[lab].add(f.astype(jnp.int32))[:n]
-        detached = root & (gap > 0.9 * re)
-        return jnp.sum(detached & (size >= big)), jnp.sum(detached & (size < big))
+        drops, sats = split_bodies(root, gap > 0.9 * re, body_sizes(lab, f), big)
+        return jnp.sum(drops), jnp.sum(sats)
 
     def volume(s, n0, idx):
         f = s.active & (s.kind == FLUID)

@@ -104,11 +104,11 @@ def test_out_of_slots_is_reported():
     ist = inflow.init_state(nz, jnp.float64)
     n_inj, oos = [], []
     for _ in range(12):
-        st, ist, info = apply(st, st, ist, DT)
+        st, ist, info = apply({}, st, st, ist, DT)
         n_inj.append(int(info.injected))
         oos.append(bool(info.out_of_slots))
     assert sum(n_inj) == 4 and any(oos) and not oos[4]
-    _st2, _, info = apply(st, st, inflow.init_state(nz, jnp.float64), 3 * L0 / U)
+    _st2, _, info = apply({}, st, st, inflow.init_state(nz, jnp.float64), 3 * L0 / U)
     assert bool(info.missed)
 
 

@@ -15,7 +15,8 @@ from mpsjax import coupling, driver, gas, inflow, neighbors, rollout, scenes
 from mpsjax.config import ConfigError
 from mpsjax.state import FLUID, make_state
 
-PROBES = ["penetration", "n_droplets", "gas_speed_max", "momentum_liquid", "momentum_gas"]
+PROBES = ["penetration", "breakup_length", "n_droplets", "n_satellites", "droplet_diameter_mean",
+          "droplet_diameter_max", "gas_speed_max", "momentum_liquid", "momentum_gas"]
 
 
 def test_jet2d_runs_entrains_gas_and_penetrates_at_u_t(tmp_path):
@@ -67,27 +68,38 @@ def test_jet2d_runs_entrains_gas_and_penetrates_at_u_t(tmp_path):
 
 
 def test_droplet_count():
-    """A column touching the nozzle (x < 0) plus two detached blobs: n_droplets = 2."""
+    """A cut jet: a column touching the nozzle (x < 0) to x = 6.5 l0, a detached 3 x 2 blob (at
+    least one nozzle layer of 3 particles: a droplet), a detached pair and a lone particle
+    (satellites).  n_droplets = 1, n_satellites = 2, the droplet's equal-area disc diameter
+    sqrt(4 * 6 l0^2 / pi), breakup_length = the attached column's end, penetration the lone
+    particle's."""
     l0 = 1e-3
     g = np.stack(np.meshgrid(np.arange(10), np.arange(3), indexing="ij"), -1).reshape(-1, 2)
     column = (g + [-3, 0]) * l0
-    blob1 = np.array([[12.0, 0.0], [13.0, 0.0]]) * l0
-    blob2 = np.array([[20.0, 5.0]]) * l0
-    x = np.concatenate([column, blob1, blob2])
+    g2 = np.stack(np.meshgrid(np.arange(3), np.arange(2), indexing="ij"), -1).reshape(-1, 2)
+    blob = (g2 + [12, 0]) * l0
+    pair = np.array([[20.0, 5.0], [21.0, 5.0]]) * l0
+    lone = np.array([[26.0, 0.0]]) * l0
+    x = np.concatenate([column, blob, pair, lone])
     st = make_state(x, 0 * x, np.full(len(x), FLUID), jnp.float64)
     nb = neighbors.allocate(st.position, st.active, 2.1 * l0, 0.0)
     _, root = jax.jit(scenes.clusters, static_argnums=(2, 3))(st, nb.idx, 2.1 * l0, 1.0)
-    assert int(jnp.sum(root)) == 3
+    assert int(jnp.sum(root)) == 4
     nz = inflow.Nozzle(dim=2, axis=0, exit=0.0, centre=(0.0,), width=3 * l0,
-                              length=3 * l0, velocity=1.0, spacing=l0)
+                       length=3 * l0, velocity=1.0, spacing=l0)
     gcfg = gas.GasConfig(shape=(8, 8), domain=((-0.01, 0.03), (-0.01, 0.01)),
                          boundaries=("periodic", "wall"))
     probes = scenes.jet_probes(nz, gcfg, l0, 2.1 * l0, 1000.0)
     cs = coupling.CoupledState(liquid=st, gas=gas.make_gas_state(gcfg))
-    count, pen = jax.jit(lambda c, i: (probes["n_droplets"](c, 1.0, i),
-                                       probes["penetration"](c, 1.0, i)))(cs, nb.idx)
-    assert float(count) == 2.0
-    assert abs(float(pen) - 20.5 * l0) < 1e-12
+    names = ("n_droplets", "n_satellites", "droplet_diameter_mean", "droplet_diameter_max",
+             "breakup_length", "penetration")
+    vals = jax.jit(lambda c, i: [probes[k](c, 1.0, i) for k in names])(cs, nb.idx)
+    got = dict(zip(names, map(float, vals)))
+    d = np.sqrt(4 * 6 * l0 ** 2 / np.pi)
+    assert (got["n_droplets"], got["n_satellites"]) == (1.0, 2.0), got
+    assert abs(got["droplet_diameter_mean"] - d) < 1e-12 and abs(got["droplet_diameter_max"] - d) < 1e-12
+    assert abs(got["breakup_length"] - 6.5 * l0) < 1e-12
+    assert abs(got["penetration"] - 26.5 * l0) < 1e-12
 
 
 def test_gas_effects_only_in_gas_scenes():

@@ -1,0 +1,38 @@
+# A forced 3D jet that breaks up (issue 16 part 3; docs/two_phase.md "The forced jet"): a
+# 0.5 x 0.5 mm square water jet (area-equivalent radius a = w/sqrt(pi) = 0.282 mm, l0 = w/8)
+# at U = 1.5 m/s (Weber rho U^2 a/sigma = 8.7) into still air, its exit velocity modulated
+# u(t) = U (1 + eps0 sin 2 pi f t), eps0 = 0.1, f = 592 Hz: k a = 2 pi f a/U = 0.70, the fastest
+# Rayleigh mode (inviscid omega = 618/s: references.rayleigh_plateau).  Linear estimate of the
+# break-up length L_b = (U/omega) ln(4 omega/(k eps0 U)) = 4.6 mm (docs); the run goes to 5 ms.
+scene: jet3d
+scheme: MPS-HS-HL-ECS-GC-BK-AC
+effects: [viscosity, surface_tension, walls, gas, inflow]
+particles:
+  spacing: 6.25e-5
+fluid:
+  density: 1000.0
+  viscosity: 1.0e-6
+  surface_tension: 0.0728
+gravity: [0.0, 0.0, 0.0]
+time:
+  t_end: 5.0e-3
+  courant: 0.25
+  dt_max: 2.0e-5
+  chunk: 20
+output:
+  interval: 5.0e-4
+geometry:
+  width: 5.0e-4
+  velocity: 1.5
+  channel_length: 2.0e-4
+  box_length: 8.0e-3
+  box_height: 1.5e-3
+inflow:
+  perturbation:
+    amplitude: 0.1
+    frequency: 592.4
+gas:
+  density: 1.2
+  viscosity: 1.5e-5
+  cells_per_mm: 8
+  boundaries: [outflow, outflow, outflow]
