@@ -17,6 +17,7 @@ from . import resources
 from .effects import BOUNDARY, CORRECTIONS, EFFECTS, STRUCTURAL
 from .errors import ConfigError  # noqa: F401  (re-exported: mpsjax.config.ConfigError)
 from .errors import SizeWarning
+from .gas import check_inflow
 from .scenes import SCENES
 from .scheme import Scheme, SchemeError
 from .surface import DEFAULT_THRESHOLD, DETECTIONS
@@ -115,6 +116,8 @@ DEFAULTS = {
         "sponge_cells": 8,           # a periodic jet axis only: absorbing layer at the outlet
         "sponge_rate": 4.0e5,        # ... its relaxation rate [1/s]
         "reference_pressure": 0.0,   # [Pa] added to the written gas pressure (incompressible gas)
+        "inflow_velocity": 0.0,      # [m/s] on the 'inflow' sides of gas.boundaries: a number (along
+                                     # the jet, a co-flow) or d components (a cross-flow); 0 = still
     },
     "inflow": {                      # effect 'inflow': the nozzle's exit velocity (mpsjax/inflow.py)
         "perturbation": {            # forced jet: u(t) = U (1 + amplitude sin 2 pi frequency t)
@@ -427,7 +430,8 @@ def validate(cfg: dict) -> None:
 
 
 OPTIMIZERS = ("adam",)             # calibration.optimizer (mpsjax/calibration.py)
-GAS_SIDES = ("periodic", "wall", "outflow")   # gas.boundaries entries (mpsjax/gas.py)
+GAS_AXES = ("periodic", "wall", "outflow")    # gas.boundaries entries per axis (mpsjax/gas.py)
+GAS_SIDES = ("wall", "outflow", "inflow")      # ... and per side ([lower, upper])
 
 # time.chunk: steps per jitted scan (its probe rows are stacked: chunk x columns per chunk)
 MAX_CHUNK = 100_000
@@ -638,15 +642,27 @@ def _gas_section(cfg, scene) -> None:
     _num(cfg, "gas.sponge_rate", 0)
     _num(cfg, "gas.reference_pressure")
     b = gas["boundaries"]
-    sides = lambda e: isinstance(e, str) and e in GAS_SIDES   # noqa: E731
+    axis = lambda e: isinstance(e, str) and e in GAS_AXES     # noqa: E731
+    side = lambda e: isinstance(e, str) and e in GAS_SIDES    # noqa: E731
     if b is not None and (not isinstance(b, list) or len(b) != scene.dim or not all(
-            sides(e) or (isinstance(e, list) and len(e) == 2 and all(map(sides, e))) for e in b)):
+            axis(e) or (isinstance(e, list) and len(e) == 2 and all(map(side, e))) for e in b)):
         raise ConfigError(f"gas.boundaries: expected a list of {scene.dim} entries (one per axis: "
-                          f"periodic | wall | outflow | [lower, upper]), got {b!r}")
+                          f"periodic | wall | outflow | [lower, upper] of wall | outflow | "
+                          f"inflow), got {b!r}")
+    u = gas["inflow_velocity"] = _as_number(gas["inflow_velocity"])
+    ok = lambda c: isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c)  # noqa: E731
+    if not (ok(u) or (isinstance(u, list) and len(u) == scene.dim and all(map(ok, u)))):
+        raise ConfigError(f"gas.inflow_velocity: expected a number (along the jet) or a list of "
+                          f"{scene.dim} finite components [m/s], got {u!r}")
+    if any(abs(float(c)) > 1e6 for c in (u if isinstance(u, list) else [u])):
+        raise ConfigError(f"gas.inflow_velocity: components of at most 1e6 m/s, got {u!r}")
     _num(cfg, "coupling.alpha_large", 0, 1, lo_open=True)
     _num(cfg, "coupling.free_ratio", 0, 1, lo_open=True)
     effects = cfg["effects"] if cfg["effects"] is not None else list(scene.effects)
-    if "gas" not in effects:
+    if "gas" in effects:
+        check_inflow([k for e in (b or []) for k in (e if isinstance(e, list) else [e])],
+                     u if isinstance(u, list) else [u])
+    else:
         for sec in ("gas", "coupling"):
             for k, v in cfg[sec].items():
                 if v != DEFAULTS[sec][k]:

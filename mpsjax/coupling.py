@@ -213,15 +213,22 @@ def nozzle_solid(gcfg, nozzle):
     """Face masks of the nozzle body seen by the gas: the faces upstream of the exit plane and
     outside the opening (|lateral| > width/2), i.e. a plate around the channel.  Without it the
     periodic jet axis would let the gas in every cross-section through the jet flow back around
-    it (incompressibility carries the jet's volume flux through every section)."""
+    it (incompressibility carries the jet's volume flux through every section).  A box whose
+    upstream side is a gas ``inflow`` (a co-flow) gets a pipe instead of the plate: only the
+    faces within the nozzle's wall layers (width/2 < max |lateral| <= width/2 + layers l0), so
+    the co-flow passes around it."""
     half = 0.5 * nozzle.width
+    pipe = gcfg.sides[nozzle.axis][0] == "inflow"
     out = []
     for comp in range(gcfg.dim):
         mesh = gas_mod.face_coordinates(gcfg, comp)
-        lateral = np.zeros(gcfg.shape, bool)
+        lateral = np.zeros(gcfg.shape)
         for a, c in zip(nozzle.lateral_axes, nozzle.centre):
-            lateral |= np.abs(np.asarray(mesh[a]) - c) > half
-        out.append(lateral & (np.asarray(mesh[nozzle.axis]) < nozzle.exit))
+            lateral = np.maximum(lateral, np.abs(np.asarray(mesh[a]) - c))
+        body = lateral > half
+        if pipe:
+            body &= lateral <= half + nozzle.layers * nozzle.spacing
+        out.append(body & (np.asarray(mesh[nozzle.axis]) < nozzle.exit))
     return tuple(out)
 
 

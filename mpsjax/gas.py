@@ -10,12 +10,15 @@ One gas step (forward Euler, Chorin's projection method):
   p^{n+1} = rho q / dt
 Velocity components live on the cell faces (component i at offset 1 along axis i, 0.5 along the
 others), q and p at the cell centres.  Boundaries per axis ``periodic``, or per side ``wall`` (no
-slip, u = 0; homogeneous Neumann pressure) or ``outflow`` (an open pressure outlet, Ferziger &
+slip, u = 0; homogeneous Neumann pressure), ``outflow`` (an open pressure outlet, Ferziger &
 Peric 2002 sec. 7.1.5 / 8.10: q = p = 0 on the face, zero normal gradient of every velocity
-component, the normal face velocity extrapolated before the projection and corrected by it).
+component, the normal face velocity extrapolated before the projection and corrected by it) or
+``inflow`` (a velocity inlet, Ferziger & Peric sec. 7.1.5 / 8.10: every component fixed to
+``inflow_velocity`` on the face -- a co-flow or cross-flow; homogeneous Neumann pressure; the
+box needs an outflow side to let the inflow out).
 The explicit terms (jax-cfd) see outflow faces through GHOST zero-gradient ghost cells (the box
 is extended by GHOST cells beyond each outflow face, the ghosts are edge copies, the result is
-cropped); the projection is ours (``project``): jax-cfd's 1-D Laplacians per side (Neumann at
+cropped), inflow faces through GHOST ghost cells holding the inflow velocity; the projection is ours (``project``): jax-cfd's 1-D Laplacians per side (Neumann at
 walls, Dirichlet at outflows) diagonalised by ``fast_diagonalization.pseudoinverse``.
 Wall-bounded boxes need van Leer convection (``advect_van_leer``): jax-cfd's default
 ``advect_van_leer_using_limiters`` raises NotImplementedError there.
@@ -42,7 +45,7 @@ advection, array_utils, boundaries, equations, fast_diagonalization, grids = (
               "grids"))
 
 BOUNDARIES = ("periodic", "wall", "outflow")   # per axis; "wall"/"outflow" also per side
-SIDES = ("wall", "outflow")
+SIDES = ("wall", "outflow", "inflow")
 CONVECTION = ("van_leer", "linear")
 GHOST = 4   # ghost cells beyond an outflow face (van Leer reads 2 cells past a face)
 
@@ -60,7 +63,9 @@ class GasConfig:
     forcing/projection passes of the direct forcing per step; sponge: absorbing layers
     (axis, side, cells, rate [1/s]) (docs/two_phase.md; the periodic jet box's outlet);
     reference_pressure: the absolute pressure the incompressible gas's gauge pressure is
-    offset by in the outputs (the paper's 50 kPa; it changes nothing in the dynamics).
+    offset by in the outputs (the paper's 50 kPa; it changes nothing in the dynamics);
+    inflow_velocity: the gas velocity (d components [m/s]) on every ``inflow`` side, and the
+    initial gas velocity of a box with one (() = at rest).
     """
 
     shape: tuple[int, ...]
@@ -75,6 +80,7 @@ class GasConfig:
     ib_iterations: int = 3
     sponge: tuple[tuple[int, str, int, float], ...] = ()
     reference_pressure: float = 0.0   # [Pa] added to the written pressure (api.write_gas)
+    inflow_velocity: tuple[float, ...] = ()   # [m/s] on the inflow sides; () = 0
 
     def __post_init__(self):
         d = len(self.shape)
@@ -116,6 +122,16 @@ class GasConfig:
             v = getattr(self, key)
             if isinstance(v, bool) or int(v) != v or v < 1:
                 raise ConfigError(f"gas.{key}: a positive integer, got {v!r}")
+        self._check_inflow()
+
+    def _check_inflow(self):
+        d = len(self.shape)
+        u = tuple(float(c) for c in self.inflow_velocity) or (0.0,) * d
+        if len(u) != d or not all(math.isfinite(c) for c in u):
+            raise ConfigError(f"gas.inflow_velocity: expected {d} finite components [m/s], got "
+                              f"{self.inflow_velocity!r}")
+        object.__setattr__(self, "inflow_velocity", u)
+        check_inflow([k for lu in self.sides for k in lu], u)
 
     @property
     def dim(self) -> int:
@@ -146,11 +162,12 @@ class GasConfig:
     @property
     def ghosts(self) -> tuple[tuple[int, int], ...]:
         """Ghost cells (lower, upper) per axis of the extended box of the explicit terms."""
-        return tuple(tuple(GHOST if s == "outflow" else 0 for s in lu) for lu in self.sides)
+        return tuple(tuple(GHOST if s in ("outflow", "inflow") else 0 for s in lu)
+                     for lu in self.sides)
 
     @property
     def extended_grid(self) -> grids.Grid:
-        """The grid extended by ``ghosts`` cells beyond every outflow face."""
+        """The grid extended by ``ghosts`` cells beyond every outflow and inflow face."""
         shape = tuple(int(n) + gl + gu for n, (gl, gu) in zip(self.shape, self.ghosts))
         domain = tuple((lo - gl * h, hi + gu * h) for (lo, hi), (gl, gu), h
                        in zip(self.domain, self.ghosts, self.step))
@@ -163,6 +180,17 @@ class GasConfig:
         types = tuple((boundaries.BCType.PERIODIC,) * 2 if b == "periodic"
                       else (boundaries.BCType.DIRICHLET,) * 2 for b in self.boundaries)
         return boundaries.HomogeneousBoundaryConditions(types)
+
+
+def check_inflow(sides, velocity):
+    """ConfigError unless the inflow velocity and the box's sides (every side's kind) agree: a
+    velocity other than 0 needs an 'inflow' side, an 'inflow' side an 'outflow' one."""
+    if any(float(c) != 0 for c in velocity) and "inflow" not in sides:
+        raise ConfigError(f"gas.inflow_velocity: {list(velocity)} is set but no side of "
+                          "gas.boundaries is 'inflow' (it would be ignored)")
+    if "inflow" in sides and "outflow" not in sides:
+        raise ConfigError("gas.boundaries: an 'inflow' side needs an 'outflow' side (the "
+                          "incompressible gas must leave the box)")
 
 
 @jax.tree_util.register_dataclass
@@ -189,9 +217,10 @@ def cell_coordinates(config: GasConfig):
 
 
 def make_gas_state(config: GasConfig, velocity=None, dtype=jnp.float64) -> GasState:
-    """Gas at rest, or with ``velocity`` (tuple of d face arrays), imposing the wall condition."""
+    """Gas at rest (a box with an inflow side: the uniform inflow velocity), or with
+    ``velocity`` (tuple of d face arrays), imposing the wall and inflow conditions."""
     if velocity is None:
-        velocity = tuple(jnp.zeros(config.shape, dtype) for _ in range(config.dim))
+        velocity = tuple(jnp.full(config.shape, c, dtype) for c in config.inflow_velocity)
     v = impose_walls(config, tuple(jnp.asarray(u, dtype) for u in velocity))
     return GasState(velocity=v, pressure=jnp.zeros(config.shape, dtype),
                     time=jnp.zeros((), dtype))
@@ -199,9 +228,11 @@ def make_gas_state(config: GasConfig, velocity=None, dtype=jnp.float64) -> GasSt
 
 def impose_walls(config: GasConfig, velocity):
     """No penetration: the stored upper face of component a is zero where axis a's upper side is
-    a wall (the lower wall face is not stored: jax-cfd's MAC layout stores faces 1..n)."""
-    return tuple(u.at[(slice(None),) * a + (-1,)].set(0.0) if config.sides[a][1] == "wall" else u
-                 for a, u in enumerate(velocity))
+    a wall, the inflow velocity's component a where it is an inflow (the lower face is not
+    stored: jax-cfd's MAC layout stores faces 1..n; ``lower_faces``)."""
+    fixed = {"wall": lambda a: 0.0, "inflow": lambda a: config.inflow_velocity[a]}
+    return tuple(u.at[(slice(None),) * a + (-1,)].set(fixed[config.sides[a][1]](a))
+                 if config.sides[a][1] in fixed else u for a, u in enumerate(velocity))
 
 
 def _edge(u, axis, index):
@@ -211,13 +242,16 @@ def _edge(u, axis, index):
 
 def lower_faces(config: GasConfig, velocity):
     """Normal velocity on the lower boundary face of every axis, shape with that axis of size 1:
-    the periodic image (the last face), 0 at a wall, and at an outflow the zero-gradient value
-    u_n(0) = u_n(dx) (Ferziger & Peric sec. 7.1.5: the outlet velocity extrapolated)."""
+    the periodic image (the last face), 0 at a wall, the inflow velocity at an inflow, and at an
+    outflow the zero-gradient value u_n(0) = u_n(dx) (Ferziger & Peric sec. 7.1.5: the outlet
+    velocity extrapolated)."""
     out = []
     for a, u in enumerate(velocity):
         kind = config.sides[a][0]
         out.append(_edge(u, a, -1) if kind == "periodic"
-                   else _edge(u, a, 0) if kind == "outflow" else jnp.zeros_like(_edge(u, a, 0)))
+                   else _edge(u, a, 0) if kind == "outflow"
+                   else jnp.full_like(_edge(u, a, 0), config.inflow_velocity[a] if kind == "inflow"
+                                      else 0.0))
     return tuple(out)
 
 
@@ -275,7 +309,7 @@ def _pressure_inverse(config: GasConfig, dtype):
     (Lynch, Rice & Thomas 1964; eigenvectors computed once, so the solve is a jittable,
     differentiable matmul/FFT).  singular: no Dirichlet side (the constant null space)."""
     kind = {"periodic": boundaries.BCType.PERIODIC, "wall": boundaries.BCType.NEUMANN,
-            "outflow": boundaries.BCType.DIRICHLET}
+            "inflow": boundaries.BCType.NEUMANN, "outflow": boundaries.BCType.DIRICHLET}
     types = tuple(tuple(kind[s] for s in lu) for lu in config.sides)
     bc = boundaries.ConstantBoundaryConditions(types, ((0.0, 0.0),) * config.dim)
     grid = config.grid
@@ -307,7 +341,7 @@ def project(config: GasConfig, velocity, with_lower=False):
     for a, (u, lo, h) in enumerate(zip(u0, low, config.step)):
         kind_lo, kind_hi = config.sides[a]
         nxt = {"periodic": _edge(q, a, 0), "outflow": -_edge(q, a, -1),
-               "wall": _edge(q, a, -1)}[kind_hi]
+               "wall": _edge(q, a, -1), "inflow": _edge(q, a, -1)}[kind_hi]
         q_up = jnp.concatenate([jax.lax.slice_in_dim(q, 1, None, axis=a), nxt], axis=a)
         out.append(u - (q_up - q) / h)
         low_new.append(lo - 2.0 * _edge(q, a, 0) / h if kind_lo == "outflow"
@@ -317,12 +351,27 @@ def project(config: GasConfig, velocity, with_lower=False):
 
 
 def _extend(config: GasConfig, arrays, mode="edge"):
-    """Pad face arrays by the ghost cells of the outflow sides: ``edge`` copies give the zero
-    normal gradient of every component (the lower normal face is its zero-gradient value)."""
+    """Pad face arrays by the ghost cells of the outflow and inflow sides: at an outflow
+    ``edge`` copies give the zero normal gradient of every component (the lower normal face is
+    its zero-gradient value), at an inflow the ghosts hold the inflow velocity's component
+    (``mode="constant"``: zeros on every side, for a forcing)."""
     pads = tuple(config.ghosts)
     if not any(gl or gu for gl, gu in pads):
         return tuple(arrays)
-    return tuple(jnp.pad(a, pads, mode=mode) for a in arrays)
+    if mode == "constant" or not any("inflow" in lu for lu in config.sides):
+        return tuple(jnp.pad(a, pads, mode=mode) for a in arrays)
+    out = []
+    for c, arr in enumerate(arrays):
+        for a, (lu, (gl, gu)) in enumerate(zip(config.sides, pads)):
+            for side, g in ((0, gl), (1, gu)):
+                if not g:
+                    continue
+                width = [(0, 0)] * arr.ndim
+                width[a] = (g, 0) if side == 0 else (0, g)
+                arr = (jnp.pad(arr, width, mode="edge") if lu[side] == "outflow" else
+                       jnp.pad(arr, width, constant_values=config.inflow_velocity[c]))
+        out.append(arr)
+    return tuple(out)
 
 
 def _crop(config: GasConfig, arrays):

@@ -517,8 +517,14 @@ def _jet_gas(gs, g, d, upstream) -> gas_mod.GasConfig:
                              max_substeps=int(gs["max_substeps"]),
                              ib_iterations=int(gs["ib_iterations"]),
                              reference_pressure=float(gs["reference_pressure"]),
+                             inflow_velocity=_gas_inflow(gs["inflow_velocity"], d),
                              sponge=((0, "upper", sponge_cells, gs["sponge_rate"]),)
                              if sponge else ())
+
+
+def _gas_inflow(u, d):
+    """gas.inflow_velocity as d components: a number is the speed along the jet axis (x)."""
+    return tuple(float(c) for c in u) if isinstance(u, list) else (float(u),) + (0.0,) * (d - 1)
 
 
 def _jet_gas_shape(gs, g, d, upstream):
