@@ -35,7 +35,7 @@ from .gas import cell_velocity
 from .io import atomic_write_text as _atomic_write
 from .kernels import KERNELS
 from .model import Model, make_params
-from .plotting import plot_probes
+from .plotting import plot_particles, plot_probes
 from .pressure import coarse_grid
 from .rows import columns
 from .scenes import SCENES, SceneData
@@ -227,9 +227,11 @@ def summary(b: Built, res: Result) -> dict:
     }
 
 
-def write_gas(out_dir, gcfg, gstate):
+def write_gas(out_dir, gcfg, gstate, liquid=None, spacing=None):
     """The gas of a two-phase run: ``gas.vti`` (cell-centred pressure and velocity, VTK image
-    data) and ``gas_slice.png`` (speed and pressure in the z = 0 plane, as the paper's Fig. 15)."""
+    data) and ``gas_slice.png`` (speed and pressure in the z = 0 plane, as the paper's Fig. 15;
+    with the ``liquid`` State, first the fluid particles of that plane, |z| < ``spacing`` in 3D,
+    coloured by the free-surface flag B, as its Fig. 14)."""
     out = Path(out_dir)
     lo = [a for a, _ in gcfg.domain]
     h = [(hi - a) / n for (a, hi), n in zip(gcfg.domain, gcfg.shape)]
@@ -243,10 +245,21 @@ def write_gas(out_dir, gcfg, gstate):
         k = int(np.clip(np.floor((0.0 - lo[2]) / h[2]), 0, u.shape[2] - 1))
         u, p = u[:, :, k], p[:, :, k]
     ext = [gcfg.domain[0][0], gcfg.domain[0][1], gcfg.domain[1][0], gcfg.domain[1][1]]
-    fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
-    for a, (name, f) in zip(ax, (("|u| [m/s]", np.linalg.norm(u, axis=-1)), ("p [Pa]", p))):
+    panels = 2 if liquid is None else 3
+    wide = (ext[1] - ext[0]) > 2.5 * (ext[3] - ext[2])     # a long box: panels stacked
+    fig, ax = plt.subplots(panels, 1, figsize=(11, 2.6 * panels)) if wide else \
+        plt.subplots(1, panels, figsize=(5.5 * panels, 4.2))
+    if liquid is not None:
+        slab = (2, spacing) if gcfg.dim == 3 else None
+        plot_particles(liquid, "flag", ax=ax[0], fluid_only=True, cmap="coolwarm", slab=slab,
+                       s=3)
+        ax[0].set_xlim(ext[0], ext[1]), ax[0].set_ylim(ext[2], ext[3])
+        ax[0].set_title("fluid particles, B (0 surface, -1 inside)", fontsize=9)
+    for a, (name, f) in zip(ax[panels - 2:], (("|u| [m/s]", np.linalg.norm(u, axis=-1)),
+                                              ("p [Pa]", p))):
         im = a.imshow(f.T, origin="lower", extent=ext, aspect="equal", cmap="viridis")
         fig.colorbar(im, ax=a, label=name, shrink=0.8)
+    for a in ax:
         a.set_xlabel("x [m]"), a.set_ylabel("y [m]")
     fig.suptitle(f"gas at t = {float(gstate.time):.3g} s (z = 0 plane)", fontsize=10)
     fig.tight_layout()
@@ -526,7 +539,7 @@ def _simulate_into(rd: _RunDir, b: Built, progress, flag) -> dict:
     if res.status in ("diverged", "failed"):
         rd.snapshot(res.state)            # the state the detector stopped at, for ParaView
     if "gas" in b.model.effects:
-        write_gas(rd.out, b.scene.extra.gas, res.run.carry.aux.gas)
+        write_gas(rd.out, b.scene.extra.gas, res.run.carry.aux.gas, res.state, b.model.spacing)
         rd.od.record("gas.vti", "gas_slice.png")
     s = write_outputs(rd.od, b, res, write_config=False)
     s["signal"] = flag["stop"]

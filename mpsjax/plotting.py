@@ -72,14 +72,17 @@ def plot_probes(rows, path=None, exact=None, reference=None, title=None):
 
 
 def plot_particles(state, field="pressure", ax=None, axes=(0, 1), s=None, fluid_only=False,
-                   cmap="viridis"):
+                   cmap="viridis", slab=None):
     """Scatter the active particles of a State in the plane of ``axes``, coloured by ``field``
-    (pressure, number_density, speed, flag, kind).  Returns the matplotlib Axes."""
+    (pressure, number_density, speed, flag, kind); ``slab=(axis, half_width)`` keeps only the
+    particles with |x_axis| < half_width (a 3D mid-plane).  Returns the matplotlib Axes."""
     import matplotlib.pyplot as plt
 
     act = np.asarray(state.active)
     if fluid_only:
         act = act & (np.asarray(state.kind) == 0)
+    if slab is not None:
+        act = act & (np.abs(np.asarray(state.position)[:, slab[0]]) < slab[1])
     pos = np.asarray(state.position)[act]
     values = {
         "pressure": lambda: np.asarray(state.pressure)[act],

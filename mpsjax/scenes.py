@@ -493,7 +493,7 @@ def build_jet(cfg, scene: Scene):
     pos, vel, kind, active = nz.particles(nz.slots_for(t_end))
     gcfg = _jet_gas(cfg["gas"], g, d, nz.inlet - layers * l0 - 2e-4)
     rho = cfg["fluid"]["density"]
-    probes = jet_probes(nz, gcfg, l0, re, rho)
+    probes = jet_probes(nz, gcfg, l0, re, rho, cfg["coupling"]["free_ratio"])
     return SceneData(pos, vel, kind, nz.velocity, rho * nz.velocity ** 2, probes,
                      {"velocity": nz.velocity, "injection_rate": nz.rate()},
                      extra=JetSetup(active, nz, gcfg, CouplingConfig(**cfg["coupling"])))
@@ -533,14 +533,17 @@ def _jet_gas_shape(gs, g, d, upstream):
     return tuple(max(8, round(L * 1e3 * gs["cells_per_mm"])) for L in lengths)
 
 
-def clusters(state: State, idx, radius, far, period=()):
+def clusters(state: State, idx, radius, far, period=(), linked=None):
     """(label, root) of the connected components of the fluid particles, two particles linked
-    when closer than ``radius`` (minimum image along periodic axes): label propagation (each
-    label the minimum over the linked neighbours, with pointer jumping) until nothing changes."""
+    when closer than ``radius`` (minimum image along periodic axes) and both in ``linked``
+    (default: every fluid particle; the jets leave spray out, ``jet_probes``): label
+    propagation (each label the minimum over the linked neighbours, with pointer jumping) until
+    nothing changes."""
     n = state.position.shape[0]
     fluid = state.active & (state.kind == FLUID)
+    ok = fluid if linked is None else fluid & linked
     pr = op.pairs(state.position, idx, state.active, far, period)
-    link = pr.valid & (pr.r < radius) & fluid[:, None] & fluid[pr.j]
+    link = pr.valid & (pr.r < radius) & ok[:, None] & ok[pr.j]
     ids = jnp.arange(n)
     lab0 = jnp.where(fluid, ids, n)
 
@@ -567,10 +570,12 @@ def split_bodies(root, detached, size, big):
     return body & (size >= big), body & (size < big)
 
 
-def jet_probes(nozzle, gcfg, l0, re, rho_l):
+def jet_probes(nozzle, gcfg, l0, re, rho_l, free_ratio=CouplingConfig.free_ratio):
     """The jet probes, each f(CoupledState, n0, idx) -> scalar:
     penetration: furthest liquid from the exit along the jet, max (x - x_exit) + l0/2 (0 at
-    t = 0); n_droplets / n_satellites: connected liquid clusters (links closer than r_e) not
+    t = 0); n_droplets / n_satellites: connected liquid clusters (links closer than r_e between
+    particles of n >= free_ratio n0: a spray particle, the coupling's free particle, links to
+    nothing, so a trail of spray does not bridge a gap) not
     attached to the nozzle (no particle inside the channel) with at least / fewer than one
     nozzle layer of particles (``Nozzle.per_layer``: the volume w^(d-1) l0; ``split_bodies``);
     droplet_diameter_mean / droplet_diameter_max: the equal-volume sphere (3D) / equal-area disc
@@ -593,10 +598,20 @@ def jet_probes(nozzle, gcfg, l0, re, rho_l):
         st = cs.liquid
         return reach(st, st.active & (st.kind == FLUID))
 
-    def bodies(cs, idx):
-        """(attached per particle, droplet roots, satellite roots, sizes)."""
+    last = []    # the latest call's (state, idx, result): the probes of one row share it
+
+    def bodies(cs, n0, idx):
+        """(attached per particle, droplet roots, satellite roots, sizes), computed once per
+        row (the same traced state and list: the cached result is of the same trace)."""
+        if last and last[0] is cs.liquid and last[1] is idx:
+            return last[2]
+        out = _bodies(cs, n0, idx)
+        last[:] = [cs.liquid, idx, out]
+        return out
+
+    def _bodies(cs, n0, idx):
         st = cs.liquid
-        lab, root = clusters(st, idx, re, far)
+        lab, root = clusters(st, idx, re, far, linked=st.number_density >= free_ratio * n0)
         n = st.position.shape[0]
         fluid = st.active & (st.kind == FLUID)
         inside = fluid & (st.position[:, ax] < nozzle.exit)
@@ -606,19 +621,20 @@ def jet_probes(nozzle, gcfg, l0, re, rho_l):
         return fluid & attached[jnp.minimum(lab, n)], drops, sats, size
 
     def count(which):
-        return lambda cs, n0, idx: jnp.sum(bodies(cs, idx)[which]).astype(cs.liquid.position.dtype)
+        return lambda cs, n0, idx: jnp.sum(bodies(cs, n0, idx)[which]).astype(
+            cs.liquid.position.dtype)
 
-    def diameters(cs, idx):
-        _, drops, _, size = bodies(cs, idx)
+    def diameters(cs, n0, idx):
+        _, drops, _, size = bodies(cs, n0, idx)
         d = droplet_diameter(size.astype(cs.liquid.position.dtype) * vp, nozzle.dim)
         return jnp.where(drops, d, 0.0), jnp.sum(drops)
 
     def diameter_mean(cs, n0, idx):
-        d, k = diameters(cs, idx)
+        d, k = diameters(cs, n0, idx)
         return jnp.sum(d) / jnp.maximum(k, 1)
 
     def breakup_length(cs, n0, idx):
-        return reach(cs.liquid, bodies(cs, idx)[0])
+        return reach(cs.liquid, bodies(cs, n0, idx)[0])
 
     centres = gas_mod.cell_coordinates(gcfg)
     in_nozzle = centres[ax] < nozzle.exit    # upstream of the exit plane: nozzle body and
@@ -644,7 +660,7 @@ def jet_probes(nozzle, gcfg, l0, re, rho_l):
     return {"penetration": penetration, "breakup_length": breakup_length,
             "n_droplets": count(1), "n_satellites": count(2),
             "droplet_diameter_mean": diameter_mean,
-            "droplet_diameter_max": lambda cs, n0, idx: jnp.max(diameters(cs, idx)[0]),
+            "droplet_diameter_max": lambda cs, n0, idx: jnp.max(diameters(cs, n0, idx)[0]),
             "gas_speed_max": gas_speed_max,
             "momentum_liquid": momentum_liquid, "momentum_gas": momentum_gas}
 

@@ -70,9 +70,10 @@ def test_jet2d_runs_entrains_gas_and_penetrates_at_u_t(tmp_path):
 def test_droplet_count():
     """A cut jet: a column touching the nozzle (x < 0) to x = 6.5 l0, a detached 3 x 2 blob (at
     least one nozzle layer of 3 particles: a droplet), a detached pair and a lone particle
-    (satellites).  n_droplets = 1, n_satellites = 2, the droplet's equal-area disc diameter
-    sqrt(4 * 6 l0^2 / pi), breakup_length = the attached column's end, penetration the lone
-    particle's."""
+    (satellites), and a trail of 3 spray particles (n < free_ratio n0) closer than r_e to each
+    other, the column and the blob, which must not bridge the gap.  n_droplets = 1,
+    n_satellites = 5, the droplet's equal-area disc diameter sqrt(4 * 6 l0^2 / pi),
+    breakup_length = the attached column's end, penetration the lone particle's."""
     l0 = 1e-3
     g = np.stack(np.meshgrid(np.arange(10), np.arange(3), indexing="ij"), -1).reshape(-1, 2)
     column = (g + [-3, 0]) * l0
@@ -80,11 +81,14 @@ def test_droplet_count():
     blob = (g2 + [12, 0]) * l0
     pair = np.array([[20.0, 5.0], [21.0, 5.0]]) * l0
     lone = np.array([[26.0, 0.0]]) * l0
-    x = np.concatenate([column, blob, pair, lone])
-    st = make_state(x, 0 * x, np.full(len(x), FLUID), jnp.float64)
+    trail = np.array([[8.0, 1.0], [9.8, 1.0], [11.6, 1.0]]) * l0
+    x = np.concatenate([column, blob, pair, lone, trail])
+    nd = np.where(np.arange(len(x)) < len(x) - len(trail), 1.0, 0.1)     # n / n0
+    st = make_state(x, 0 * x, np.full(len(x), FLUID), jnp.float64).replace(
+        number_density=jnp.asarray(nd))
     nb = neighbors.allocate(st.position, st.active, 2.1 * l0, 0.0)
     _, root = jax.jit(scenes.clusters, static_argnums=(2, 3))(st, nb.idx, 2.1 * l0, 1.0)
-    assert int(jnp.sum(root)) == 4
+    assert int(jnp.sum(root)) == 3                     # the trail links column, blob and itself
     nz = inflow.Nozzle(dim=2, axis=0, exit=0.0, centre=(0.0,), width=3 * l0,
                        length=3 * l0, velocity=1.0, spacing=l0)
     gcfg = gas.GasConfig(shape=(8, 8), domain=((-0.01, 0.03), (-0.01, 0.01)),
@@ -96,7 +100,7 @@ def test_droplet_count():
     vals = jax.jit(lambda c, i: [probes[k](c, 1.0, i) for k in names])(cs, nb.idx)
     got = dict(zip(names, map(float, vals)))
     d = np.sqrt(4 * 6 * l0 ** 2 / np.pi)
-    assert (got["n_droplets"], got["n_satellites"]) == (1.0, 2.0), got
+    assert (got["n_droplets"], got["n_satellites"]) == (1.0, 5.0), got
     assert abs(got["droplet_diameter_mean"] - d) < 1e-12 and abs(got["droplet_diameter_max"] - d) < 1e-12
     assert abs(got["breakup_length"] - 6.5 * l0) < 1e-12
     assert abs(got["penetration"] - 26.5 * l0) < 1e-12
@@ -164,7 +168,7 @@ def test_gas_fields_written_for_paraview(tmp_path):
     vel = tuple(rng.normal(size=gcfg.shape) for _ in range(gcfg.dim))
     gs = gas.make_gas_state(gcfg, vel).replace(pressure=jnp.asarray(rng.normal(size=gcfg.shape)))
     gcfg = dataclasses.replace(gcfg, reference_pressure=5e4)   # written as absolute pressure
-    mpsjax.api.write_gas(tmp_path, gcfg, gs)
+    mpsjax.api.write_gas(tmp_path, gcfg, gs, b.state, b.model.spacing)   # with the particles
     r = vtk.vtkXMLImageDataReader()
     r.SetFileName(str(tmp_path / "gas.vti"))
     r.Update()
