@@ -53,18 +53,21 @@ def rayleigh_plateau(ka, sigma, density, radius):
     return sigma / (density * radius ** 3) * x * bessel_i(1, x) / bessel_i(0, x) * (1 - x * x)
 
 
-def forced_jet_breakup_length(velocity, radius, ka, amplitude, sigma, density):
+def forced_jet_breakup_length(velocity, radius, ka, amplitude, sigma, density, viscosity=0.0):
     """Linear estimate of the intact length L_b of a jet of radius a whose exit velocity is
     U (1 + eps0 sin 2 pi f t), k a = 2 pi f a/U (Rayleigh 1879; Eggers & Villermaux 2008,
     sec. 5.3): by continuity (slender jet, dr/dt = -(a/2) du/dz) the modulation starts the
     surface mode at r' = 0 with dr'/dt = eps0 k U a/2; the mode obeys r'' = omega^2 r'
     (``rayleigh_plateau``), so r' = (eps0 k U a/(2 omega)) sinh(omega t), which reaches a at
-    t_b ~ ln(4 omega/(eps0 k U))/omega: L_b = U t_b.  Returns (L_b [m], omega [1/s])."""
+    t_b ~ ln(4 omega/(eps0 k U))/omega: L_b = U t_b.  With a kinematic ``viscosity`` nu,
+    omega solves Weber's (1931) omega^2 + 3 nu k^2 omega = omega_R^2 (omega_R: Rayleigh's).
+    Returns (L_b [m], omega [1/s])."""
     om2 = float(rayleigh_plateau(ka, sigma, density, radius))
     if not om2 > 0:
         raise ValueError(f"forced_jet_breakup_length: k a = {ka} is not Rayleigh-unstable")
-    om = math.sqrt(om2)
     k = ka / radius
+    damp = 1.5 * viscosity * k * k
+    om = math.sqrt(om2 + damp * damp) - damp
     return velocity / om * math.log(4.0 * om / (amplitude * k * velocity)), om
 
 

@@ -570,46 +570,34 @@ def split_bodies(root, detached, size, big):
     return body & (size >= big), body & (size < big)
 
 
-def jet_probes(nozzle, gcfg, l0, re, rho_l, free_ratio=CouplingConfig.free_ratio):
-    """The jet probes, each f(CoupledState, n0, idx) -> scalar:
-    penetration: furthest liquid from the exit along the jet, max (x - x_exit) + l0/2 (0 at
-    t = 0); n_droplets / n_satellites: connected liquid clusters (links closer than r_e between
+def _jet_reach(nozzle, l0):
+    """reach(state, mask): max (x - x_exit) + l0/2 over ``mask`` (0 if empty or upstream)."""
+    def reach(st, mask):
+        return jnp.maximum(jnp.max(jnp.where(mask, st.position[:, nozzle.axis], -jnp.inf))
+                           - nozzle.exit + 0.5 * l0, 0.0)
+    return reach
+
+
+def jet_droplet_probes(nozzle, l0, re, free_ratio=CouplingConfig.free_ratio):
+    """The jets' break-up probes, each f(CoupledState, n0, idx) -> scalar (``jet_probes``):
+    n_droplets / n_satellites: connected liquid clusters (links closer than r_e between
     particles of n >= free_ratio n0: a spray particle, the coupling's free particle, links to
-    nothing, so a trail of spray does not bridge a gap) not
-    attached to the nozzle (no particle inside the channel) with at least / fewer than one
-    nozzle layer of particles (``Nozzle.per_layer``: the volume w^(d-1) l0; ``split_bodies``);
+    nothing, so a trail of spray does not bridge a gap) not attached to the nozzle (no particle
+    inside the channel) with at least / fewer than one nozzle layer of particles
+    (``Nozzle.per_layer``: the volume w^(d-1) l0; ``split_bodies``);
     droplet_diameter_mean / droplet_diameter_max: the equal-volume sphere (3D) / equal-area disc
     (2D) diameter of the droplets' volumes N l0^d (``coupling.droplet_diameter``; 0 without
     droplets); breakup_length: the intact length, max (x - x_exit) + l0/2 over the liquid still
-    attached to the nozzle (= penetration until the first detachment);
-    gas_speed_max: largest gas speed at the centres of the gas cells (liquid volume fraction
-    < 0.5, outside the nozzle opening upstream of the exit; face values averaged to the
-    centres); momentum_liquid, momentum_gas: along the jet axis (``total_momentum``)."""
-    ax, far = nozzle.axis, 10.0 * re
-    vp = l0 ** nozzle.dim
-    big = nozzle.per_layer
-
-    def reach(st, mask):
-        """max (x - x_exit) + l0/2 over ``mask`` (0 if empty or upstream)."""
-        return jnp.maximum(jnp.max(jnp.where(mask, st.position[:, ax], -jnp.inf)) - nozzle.exit
-                           + 0.5 * l0, 0.0)
-
-    def penetration(cs, n0, idx):
-        st = cs.liquid
-        return reach(st, st.active & (st.kind == FLUID))
-
-    last = []    # the latest call's (state, idx, result): the probes of one row share it
+    attached to the nozzle (= penetration until the first detachment).  The clusters are
+    computed once per row (the probes of a row see the same traced state and list)."""
+    ax, far, vp, big = nozzle.axis, 10.0 * re, l0 ** nozzle.dim, nozzle.per_layer
+    reach = _jet_reach(nozzle, l0)
+    last = []    # the latest call's (state, idx, result), of the trace being built
 
     def bodies(cs, n0, idx):
-        """(attached per particle, droplet roots, satellite roots, sizes), computed once per
-        row (the same traced state and list: the cached result is of the same trace)."""
+        """(attached per particle, droplet roots, satellite roots, sizes)."""
         if last and last[0] is cs.liquid and last[1] is idx:
             return last[2]
-        out = _bodies(cs, n0, idx)
-        last[:] = [cs.liquid, idx, out]
-        return out
-
-    def _bodies(cs, n0, idx):
         st = cs.liquid
         lab, root = clusters(st, idx, re, far, linked=st.number_density >= free_ratio * n0)
         n = st.position.shape[0]
@@ -618,7 +606,8 @@ def jet_probes(nozzle, gcfg, l0, re, rho_l, free_ratio=CouplingConfig.free_ratio
         attached = jnp.zeros(n + 1, bool).at[lab].max(inside)
         size = body_sizes(lab, fluid)
         drops, sats = split_bodies(root, ~attached[:n], size, big)
-        return fluid & attached[jnp.minimum(lab, n)], drops, sats, size
+        last[:] = [cs.liquid, idx, (fluid & attached[jnp.minimum(lab, n)], drops, sats, size)]
+        return last[2]
 
     def count(which):
         return lambda cs, n0, idx: jnp.sum(bodies(cs, n0, idx)[which]).astype(
@@ -633,8 +622,27 @@ def jet_probes(nozzle, gcfg, l0, re, rho_l, free_ratio=CouplingConfig.free_ratio
         d, k = diameters(cs, n0, idx)
         return jnp.sum(d) / jnp.maximum(k, 1)
 
-    def breakup_length(cs, n0, idx):
-        return reach(cs.liquid, bodies(cs, n0, idx)[0])
+    return {"breakup_length": lambda cs, n0, idx: reach(cs.liquid, bodies(cs, n0, idx)[0]),
+            "n_droplets": count(1), "n_satellites": count(2),
+            "droplet_diameter_mean": diameter_mean,
+            "droplet_diameter_max": lambda cs, n0, idx: jnp.max(diameters(cs, n0, idx)[0])}
+
+
+def jet_probes(nozzle, gcfg, l0, re, rho_l, free_ratio=CouplingConfig.free_ratio):
+    """The jet probes, each f(CoupledState, n0, idx) -> scalar:
+    penetration: furthest liquid from the exit along the jet, max (x - x_exit) + l0/2 (0 at
+    t = 0); the break-up probes of ``jet_droplet_probes`` (breakup_length, n_droplets,
+    n_satellites, droplet_diameter_mean, droplet_diameter_max);
+    gas_speed_max: largest gas speed at the centres of the gas cells (liquid volume fraction
+    < 0.5, outside the nozzle opening upstream of the exit; face values averaged to the
+    centres); momentum_liquid, momentum_gas: along the jet axis (``total_momentum``)."""
+    ax = nozzle.axis
+    vp = l0 ** nozzle.dim
+    reach = _jet_reach(nozzle, l0)
+
+    def penetration(cs, n0, idx):
+        st = cs.liquid
+        return reach(st, st.active & (st.kind == FLUID))
 
     centres = gas_mod.cell_coordinates(gcfg)
     in_nozzle = centres[ax] < nozzle.exit    # upstream of the exit plane: nozzle body and
@@ -657,10 +665,7 @@ def jet_probes(nozzle, gcfg, l0, re, rho_l, free_ratio=CouplingConfig.free_ratio
     def momentum_gas(cs, n0, idx):
         return gas_mod.momentum(gcfg, cs.gas)[ax]
 
-    return {"penetration": penetration, "breakup_length": breakup_length,
-            "n_droplets": count(1), "n_satellites": count(2),
-            "droplet_diameter_mean": diameter_mean,
-            "droplet_diameter_max": lambda cs, n0, idx: jnp.max(diameters(cs, n0, idx)[0]),
+    return {"penetration": penetration, **jet_droplet_probes(nozzle, l0, re, free_ratio),
             "gas_speed_max": gas_speed_max,
             "momentum_liquid": momentum_liquid, "momentum_gas": momentum_gas}
 
