@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 import mpsjax
+from mpsjax import io as mio
 from mpsjax.plotting import read_probes
 from mpsjax.references import forced_jet_breakup_length
 
@@ -106,12 +107,38 @@ def table(cfg, est, got, summary):
           f"{got['d_max_end'] * mm:.3f} |")
 
 
+def snapshots_figure(out: Path, spacing, path, every=1):
+    """The mid-plane (|z| < l0) fluid particles of the run's snapshots, coloured by B (0 surface,
+    -1 inside), one panel per snapshot (every ``every``-th): the break-up as the paper's Fig. 14."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    entries = mio.read_pvd(out / "particles.pvd")[::every]
+    box = mpsjax.load_config(out / "config.yaml")["geometry"]
+    fig, axes = plt.subplots(len(entries), 1, figsize=(10, 1.9 * len(entries)), squeeze=False)
+    for ax, (t, name) in zip(axes[:, 0], entries):
+        pos, f = mio.read_particles(out / name)
+        m = (f["kind"] == 0) & (np.abs(pos[:, 2]) < spacing)
+        ax.scatter(pos[m, 0] * 1e3, pos[m, 1] * 1e3, c=f["B"][m], s=1.5, cmap="coolwarm",
+                   vmin=-1, vmax=0)
+        ax.set_xlim(-0.3, box["box_length"] * 1e3)
+        ax.set_ylim(-0.8, 0.8)
+        ax.set_aspect("equal")
+        ax.set_ylabel(f"{t * 1e3:.1f} ms", fontsize=8)
+        ax.tick_params(labelsize=7)
+    axes[-1, 0].set_xlabel("x [mm] (nozzle exit at 0); |z| < l0, colour B: red surface, blue inside")
+    fig.tight_layout()
+    mio.save_figure(fig, path, dpi=110)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default=str(CONFIG))
     ap.add_argument("--out", required=True, help="run directory")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--reuse", action="store_true", help="table of an existing run in --out")
+    ap.add_argument("--figure", help="write the snapshots' mid-plane particles to this PNG")
+    ap.add_argument("--every", type=int, default=1, help="every n-th snapshot in --figure")
     args = ap.parse_args(argv)
     out = Path(args.out)
     if not args.reuse:
@@ -119,6 +146,8 @@ def main(argv=None):
     cfg = mpsjax.load_config(out / "config.yaml")
     table(cfg, estimate(cfg), measure(read_probes(out)),
           json.loads((out / "summary.json").read_text()))
+    if args.figure:
+        snapshots_figure(out, cfg["particles"]["spacing"], args.figure, args.every)
 
 
 if __name__ == "__main__":

@@ -60,8 +60,8 @@ def test_perturbation_config_reaches_params_and_bad_values_are_errors():
     cfg = mpsjax.load_config("configs/jet2d.yaml", overrides=[
         "inflow.perturbation.amplitude=0.1", "inflow.perturbation.frequency=2e4"])
     assert cfg["inflow"]["perturbation"] == {"amplitude": 0.1, "frequency": 2e4}
-    p = inflow.perturbation_params(0.1, 2e4, jnp.float64)
-    assert set(p) == {"inflow_amplitude", "inflow_frequency"} and float(p["inflow_amplitude"]) == 0.1
+    params = mpsjax.build(cfg).params            # the run's traced parameters carry the forcing
+    assert (float(params["inflow_amplitude"]), float(params["inflow_frequency"])) == (0.1, 2e4)
     for ov, msg in ((["inflow.perturbation.amplitude=1.0", "inflow.perturbation.frequency=10"],
                      r"inflow.perturbation.amplitude: must be < 1"),
                     (["inflow.perturbation.amplitude=-0.1"], "amplitude: must be >= 0"),
