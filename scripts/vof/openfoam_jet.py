@@ -411,7 +411,10 @@ def compare(ref, run_dir, png=None):
             "n_surface": int(surf.sum()),
             "area_mps": float((fluid & (pts[:, 0] > 0)).sum() * jet.l0 ** d),
             "area_vof": float(np.interp(t, *r.volume.T)),
-            "drops_mps": int(probes["n_droplets"][k]),
+            # every detached body, as the VOF counts every region (issue 16 split the MPS count
+            # into n_droplets, at least one nozzle layer, and n_satellites)
+            "drops_mps": int(probes["n_droplets"][k] + (probes["n_satellites"][k]
+                                                        if "n_satellites" in probes else 0)),
             "drops_vof": int(np.interp(t, *r.series["n_droplets"].T)),
             "half_width_mps": float(np.abs(pts[fluid & (pts[:, 0] > 0), 1:]).max() + 0.5 * jet.l0),
             "half_width_vof": float(np.abs(c[:, 1:]).max()),
