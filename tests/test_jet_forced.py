@@ -12,6 +12,7 @@ import pytest
 import mpsjax
 from mpsjax import inflow
 from mpsjax.config import ConfigError
+from mpsjax.references import forced_jet_breakup_length, rayleigh_plateau
 from mpsjax.state import make_state
 
 L0, U, DT = 1e-3, 1.0, 2e-4
@@ -80,3 +81,21 @@ def test_perturbation_config_reaches_params_and_bad_values_are_errors():
         mpsjax.load_config(data={"scene": "jet2d", "inflow": {"perturbation": 3}})
     with pytest.raises(ConfigError, match="frequency: must be > 0 when"):
         inflow.perturbation_params(0.1, 0.0, jnp.float64)
+
+
+def test_breakup_length_estimate():
+    """references.forced_jet_breakup_length: the time at which the seeded linear mode
+    r' = (eps0 k U a / (2 omega)) sinh(omega t) reaches a, asinh(2 omega/(eps0 k U))/omega, is
+    U t_b to the large-t approximation (within 3 %); the viscous omega is the root of Weber's
+    omega^2 + 3 nu k^2 omega = omega_R^2; a stable k a is an error."""
+    u, a, ka, eps0, sigma, rho = 1.5, 2.82e-4, 0.7, 0.1, 0.0728, 1000.0
+    lb, om = forced_jet_breakup_length(u, a, ka, eps0, sigma, rho)
+    k = ka / a
+    assert om == pytest.approx(math.sqrt(float(rayleigh_plateau(ka, sigma, rho, a))), rel=1e-12)
+    exact = u * math.asinh(2 * om / (eps0 * k * u)) / om
+    assert abs(lb / exact - 1) < 0.03, (lb, exact)
+    nu = 1e-5
+    _, om_v = forced_jet_breakup_length(u, a, ka, eps0, sigma, rho, nu)
+    assert om_v ** 2 + 3 * nu * k * k * om_v == pytest.approx(om ** 2, rel=1e-12) and om_v < om
+    with pytest.raises(ValueError, match="not Rayleigh-unstable"):
+        forced_jet_breakup_length(u, a, 1.2, eps0, sigma, rho)
