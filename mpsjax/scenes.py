@@ -19,7 +19,7 @@ import numpy as np
 
 from . import gas as gas_mod
 from . import operators as op
-from .coupling import CouplingConfig, liquid_fraction
+from .coupling import CouplingConfig, droplet_diameter, liquid_fraction
 from .effects import STRUCTURAL
 from .errors import ConfigError
 from .inflow import Nozzle
@@ -493,7 +493,7 @@ def build_jet(cfg, scene: Scene):
     pos, vel, kind, active = nz.particles(nz.slots_for(t_end))
     gcfg = _jet_gas(cfg["gas"], g, d, nz.inlet - layers * l0 - 2e-4)
     rho = cfg["fluid"]["density"]
-    probes = jet_probes(nz, gcfg, l0, re, rho)
+    probes = jet_probes(nz, gcfg, l0, re, rho, cfg["coupling"]["free_ratio"])
     return SceneData(pos, vel, kind, nz.velocity, rho * nz.velocity ** 2, probes,
                      {"velocity": nz.velocity, "injection_rate": nz.rate()},
                      extra=JetSetup(active, nz, gcfg, CouplingConfig(**cfg["coupling"])))
@@ -517,8 +517,14 @@ def _jet_gas(gs, g, d, upstream) -> gas_mod.GasConfig:
                              max_substeps=int(gs["max_substeps"]),
                              ib_iterations=int(gs["ib_iterations"]),
                              reference_pressure=float(gs["reference_pressure"]),
+                             inflow_velocity=_gas_inflow(gs["inflow_velocity"], d),
                              sponge=((0, "upper", sponge_cells, gs["sponge_rate"]),)
                              if sponge else ())
+
+
+def _gas_inflow(u, d):
+    """gas.inflow_velocity as d components: a number is the speed along the jet axis (x)."""
+    return tuple(float(c) for c in u) if isinstance(u, list) else (float(u),) + (0.0,) * (d - 1)
 
 
 def _jet_gas_shape(gs, g, d, upstream):
@@ -527,14 +533,17 @@ def _jet_gas_shape(gs, g, d, upstream):
     return tuple(max(8, round(L * 1e3 * gs["cells_per_mm"])) for L in lengths)
 
 
-def clusters(state: State, idx, radius, far, period=()):
+def clusters(state: State, idx, radius, far, period=(), linked=None):
     """(label, root) of the connected components of the fluid particles, two particles linked
-    when closer than ``radius`` (minimum image along periodic axes): label propagation (each
-    label the minimum over the linked neighbours, with pointer jumping) until nothing changes."""
+    when closer than ``radius`` (minimum image along periodic axes) and both in ``linked``
+    (default: every fluid particle; the jets leave spray out, ``jet_probes``): label
+    propagation (each label the minimum over the linked neighbours, with pointer jumping) until
+    nothing changes."""
     n = state.position.shape[0]
     fluid = state.active & (state.kind == FLUID)
+    ok = fluid if linked is None else fluid & linked
     pr = op.pairs(state.position, idx, state.active, far, period)
-    link = pr.valid & (pr.r < radius) & fluid[:, None] & fluid[pr.j]
+    link = pr.valid & (pr.r < radius) & ok[:, None] & ok[pr.j]
     ids = jnp.arange(n)
     lab0 = jnp.where(fluid, ids, n)
 
@@ -548,30 +557,92 @@ def clusters(state: State, idx, radius, far, period=()):
     return lab, fluid & (lab == ids)
 
 
-def jet_probes(nozzle, gcfg, l0, re, rho_l):
+def body_sizes(lab, fluid):
+    """Fluid particles per cluster, indexed by the cluster's root (``clusters``' labels)."""
+    n = lab.shape[0]
+    return jnp.zeros(n + 1, jnp.int32).at[lab].add(fluid.astype(jnp.int32))[:n]
+
+
+def split_bodies(root, detached, size, big):
+    """(droplets, satellites): masks over the cluster roots of the detached bodies with at least
+    ``big`` particles, and of the smaller ones (the one size rule of the column and the jets)."""
+    body = root & detached
+    return body & (size >= big), body & (size < big)
+
+
+def _jet_reach(nozzle, l0):
+    """reach(state, mask): max (x - x_exit) + l0/2 over ``mask`` (0 if empty or upstream)."""
+    def reach(st, mask):
+        return jnp.maximum(jnp.max(jnp.where(mask, st.position[:, nozzle.axis], -jnp.inf))
+                           - nozzle.exit + 0.5 * l0, 0.0)
+    return reach
+
+
+def jet_droplet_probes(nozzle, l0, re, free_ratio=CouplingConfig.free_ratio):
+    """The jets' break-up probes, each f(CoupledState, n0, idx) -> scalar (``jet_probes``):
+    n_droplets / n_satellites: connected liquid clusters (links closer than r_e between
+    particles of n >= free_ratio n0: a spray particle, the coupling's free particle, links to
+    nothing, so a trail of spray does not bridge a gap) not attached to the nozzle (no particle
+    inside the channel) with at least / fewer than one nozzle layer of particles
+    (``Nozzle.per_layer``: the volume w^(d-1) l0; ``split_bodies``);
+    droplet_diameter_mean / droplet_diameter_max: the equal-volume sphere (3D) / equal-area disc
+    (2D) diameter of the droplets' volumes N l0^d (``coupling.droplet_diameter``; 0 without
+    droplets); breakup_length: the intact length, max (x - x_exit) + l0/2 over the liquid still
+    attached to the nozzle (= penetration until the first detachment).  The clusters are
+    computed once per row (the probes of a row see the same traced state and list)."""
+    ax, far, vp, big = nozzle.axis, 10.0 * re, l0 ** nozzle.dim, nozzle.per_layer
+    reach = _jet_reach(nozzle, l0)
+    last = []    # the latest call's (state, idx, result), of the trace being built
+
+    def bodies(cs, n0, idx):
+        """(attached per particle, droplet roots, satellite roots, sizes)."""
+        if last and last[0] is cs.liquid and last[1] is idx:
+            return last[2]
+        st = cs.liquid
+        lab, root = clusters(st, idx, re, far, linked=st.number_density >= free_ratio * n0)
+        n = st.position.shape[0]
+        fluid = st.active & (st.kind == FLUID)
+        inside = fluid & (st.position[:, ax] < nozzle.exit)
+        attached = jnp.zeros(n + 1, bool).at[lab].max(inside)
+        size = body_sizes(lab, fluid)
+        drops, sats = split_bodies(root, ~attached[:n], size, big)
+        last[:] = [cs.liquid, idx, (fluid & attached[jnp.minimum(lab, n)], drops, sats, size)]
+        return last[2]
+
+    def count(which):
+        return lambda cs, n0, idx: jnp.sum(bodies(cs, n0, idx)[which]).astype(
+            cs.liquid.position.dtype)
+
+    def diameters(cs, n0, idx):
+        _, drops, _, size = bodies(cs, n0, idx)
+        d = droplet_diameter(size.astype(cs.liquid.position.dtype) * vp, nozzle.dim)
+        return jnp.where(drops, d, 0.0), jnp.sum(drops)
+
+    def diameter_mean(cs, n0, idx):
+        d, k = diameters(cs, n0, idx)
+        return jnp.sum(d) / jnp.maximum(k, 1)
+
+    return {"breakup_length": lambda cs, n0, idx: reach(cs.liquid, bodies(cs, n0, idx)[0]),
+            "n_droplets": count(1), "n_satellites": count(2),
+            "droplet_diameter_mean": diameter_mean,
+            "droplet_diameter_max": lambda cs, n0, idx: jnp.max(diameters(cs, n0, idx)[0])}
+
+
+def jet_probes(nozzle, gcfg, l0, re, rho_l, free_ratio=CouplingConfig.free_ratio):
     """The jet probes, each f(CoupledState, n0, idx) -> scalar:
     penetration: furthest liquid from the exit along the jet, max (x - x_exit) + l0/2 (0 at
-    t = 0); n_droplets: connected liquid clusters (links closer than r_e) not attached to the
-    nozzle (no particle inside the channel); gas_speed_max: largest gas speed at the centres
-    of the gas cells (liquid volume fraction < 0.5, outside the nozzle opening upstream of the
-    exit; face values averaged to the centres); momentum_liquid, momentum_gas: along the jet
-    axis (``total_momentum``)."""
-    ax, far = nozzle.axis, 10.0 * re
+    t = 0); the break-up probes of ``jet_droplet_probes`` (breakup_length, n_droplets,
+    n_satellites, droplet_diameter_mean, droplet_diameter_max);
+    gas_speed_max: largest gas speed at the centres of the gas cells (liquid volume fraction
+    < 0.5, outside the nozzle opening upstream of the exit; face values averaged to the
+    centres); momentum_liquid, momentum_gas: along the jet axis (``total_momentum``)."""
+    ax = nozzle.axis
     vp = l0 ** nozzle.dim
+    reach = _jet_reach(nozzle, l0)
 
     def penetration(cs, n0, idx):
         st = cs.liquid
-        f = st.active & (st.kind == FLUID)
-        return jnp.maximum(jnp.max(jnp.where(f, st.position[:, ax], -jnp.inf)) - nozzle.exit
-                           + 0.5 * l0, 0.0)
-
-    def n_droplets(cs, n0, idx):
-        st = cs.liquid
-        lab, root = clusters(st, idx, re, far)
-        n = st.position.shape[0]
-        inside = st.active & (st.kind == FLUID) & (st.position[:, ax] < nozzle.exit)
-        attached = jnp.zeros(n + 1, bool).at[lab].max(inside)[:n]
-        return jnp.sum(root & ~attached).astype(st.position.dtype)
+        return reach(st, st.active & (st.kind == FLUID))
 
     centres = gas_mod.cell_coordinates(gcfg)
     in_nozzle = centres[ax] < nozzle.exit    # upstream of the exit plane: nozzle body and
@@ -594,7 +665,8 @@ def jet_probes(nozzle, gcfg, l0, re, rho_l):
     def momentum_gas(cs, n0, idx):
         return gas_mod.momentum(gcfg, cs.gas)[ax]
 
-    return {"penetration": penetration, "n_droplets": n_droplets, "gas_speed_max": gas_speed_max,
+    return {"penetration": penetration, **jet_droplet_probes(nozzle, l0, re, free_ratio),
+            "gas_speed_max": gas_speed_max,
             "momentum_liquid": momentum_liquid, "momentum_gas": momentum_gas}
 
 
@@ -700,9 +772,8 @@ def column_probes(a, k, waves, length, hz, vp, n_fluid, re):
         first = jnp.full(n + 1, length, z.dtype).at[ls].min(zs)
         last = jnp.zeros(n + 1, z.dtype).at[ls].max(zs)
         gap = jnp.maximum(gap, first + length - last)[:n]     # the gap across z = 0
-        size = jnp.zeros(n + 1, jnp.int32).at[lab].add(f.astype(jnp.int32))[:n]
-        detached = root & (gap > 0.9 * re)
-        return jnp.sum(detached & (size >= big)), jnp.sum(detached & (size < big))
+        drops, sats = split_bodies(root, gap > 0.9 * re, body_sizes(lab, f), big)
+        return jnp.sum(drops), jnp.sum(sats)
 
     def volume(s, n0, idx):
         f = s.active & (s.kind == FLUID)
