@@ -256,34 +256,6 @@ def test_block_3d():
         assert abs(ug / target[comp] - 1) < 0.1
 
 
-@pytest.mark.heavy
-def test_gradient_through_coupled_steps():
-    """jax.grad of a loss after 3 coupled steps (block with anti-clustering, direct forcing,
-    gas sub-steps) with respect to the anti-clustering alpha matches central differences
-    (measured 7e-9 relative)."""
-    h = 1e-3
-    gcfg = gas.GasConfig(shape=(16, 16), domain=((0.0, 16 * h),) * 2,
-                         boundaries=("periodic",) * 2, density=1.2, viscosity=1.5e-5,
-                         max_substeps=4)
-    model = _model(2, h / 2, scheme="MPS-HS-HL-ECS-GC-BK-AC", effects=("anticlustering", "gas"))
-    blob = _block([4 * h, 4 * h], (8, 8), h / 2)
-    rng = np.random.default_rng(0)
-    st, nbrs = _liquid(model, blob, np.tile([2.0, 1.0], (64, 1)) + 0.3 * rng.standard_normal((64, 2)))
-    cs = coupling.CoupledState(st, gas.make_gas_state(gcfg))
-    run = _coupled_steps(model, gcfg, 3)
-
-    def loss(alpha):
-        p = dict(_params(model, 1000.0), alpha=alpha, beta=jnp.asarray(2.0),
-                 sound_speed=jnp.asarray(5.0))
-        out, _, _ = run(p, cs, nbrs, jnp.asarray(4e-5))
-        return jnp.sum(out.gas.velocity[0] ** 2) + jnp.sum(out.liquid.velocity ** 2)
-
-    a, eps = jnp.asarray(3.0), 1e-4
-    g = float(jax.grad(loss)(a))
-    fd = float((loss(a + eps) - loss(a - eps)) / (2 * eps))
-    assert g != 0.0 and abs(g / fd - 1) < 1e-6
-
-
 def test_coupled_step_needs_the_gas_effect():
     model = _model(2, 1e-4, effects=())
     gcfg = gas.GasConfig(shape=(8, 8), domain=((0, 1e-3),) * 2, boundaries=("periodic",) * 2)

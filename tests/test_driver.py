@@ -14,8 +14,9 @@ from mpsjax import driver, io as mio, neighbors
 
 ROOT = Path(__file__).resolve().parents[1]
 JET = str(ROOT / "configs" / "jet2d.yaml")
-# a small, short jet: 20 steps of 5e-7 s in one chunk; snapshots every 5 steps
-SMALL_JET = ["time.t_end=1e-5", "time.chunk=20", "output.interval=2.5e-6", "output.plots=false",
+# a small, short jet: 20 steps of 5e-7 s in chunks of 5; snapshots every 5 steps (the chunk and
+# sizes of tests/test_checkpoint.py's jet: one compiled chunk for both through the suite's cache)
+SMALL_JET = ["time.t_end=1e-5", "time.chunk=5", "output.interval=2.5e-6", "output.plots=false",
              "geometry.box_length=1e-3", "geometry.box_height=1e-3", "checkpoint.every_minutes=0"]
 
 

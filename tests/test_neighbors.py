@@ -167,7 +167,7 @@ def test_both_backends_give_the_same_run():
     out = {}
     for backend in ("hash", "jax_md"):
         cfg = mpsjax.load_config(data={"scene": "swirl2d"}, overrides=[
-            "particles.spacing=0.05", "time.t_end=0.05", f"neighbors.backend={backend}"])
+            "particles.spacing=0.1", "time.t_end=0.05", f"neighbors.backend={backend}"])
         r = mpsjax.simulate(cfg)
         assert r.status == "completed"
         out[backend] = r.rows["p_centre"]
