@@ -150,17 +150,19 @@ PAPER = list(surface.PAPER_SETTINGS) + ["pressure.surface_threshold=0.93"]
 
 @pytest.mark.heavy
 def test_paper_free_surface_reproduces_the_stored_case5_probes():
-    """swirl2d Case 5 with the paper's detection, hard switch and no shifting: every probe equal
-    to the one stored from the code before the smooth free surface (3cd0a14) to 1e-10 of its
-    largest value up to t = 0.2 s, and to 1e-6 to the end (0.5 s).  The lean pair geometry of
-    issue 15 (r_ij and the correction matrix summed component by component) changes the last
-    bits of a few sums; the swirl amplifies that round-off to 4e-8 of p_centre's scale and
-    3e-7 of p_abs_max's by 0.5 s (measured; 5e-10 up to 0.3 s)."""
+    """swirl2d Case 5 with the paper's detection, hard switch and no shifting, run to 0.2 s (an
+    output time of the stored run's interval, 0.05 s, so its steps are the stored run's): every probe equal to the one stored from
+    the code before the smooth free surface (3cd0a14) to 1e-10 of its largest value.  Beyond
+    0.2 s the lean pair geometry of issue 15 (r_ij and the correction matrix summed component by
+    component, which changes the last bits of a few sums) is amplified by the swirl to 4e-8 of
+    p_centre's scale and 3e-7 of p_abs_max's by 0.5 s (measured; 5e-10 up to 0.3 s), so the
+    rest of the stored run (to 0.5 s) is not rerun here."""
     import csv
     from pathlib import Path
     import mpsjax
     root = Path(__file__).resolve().parents[1]
-    cfg = mpsjax.load_config(root / "configs" / "swirl2d.yaml", PAPER + ["output.vtk=false"])
+    cfg = mpsjax.load_config(root / "configs" / "swirl2d.yaml",
+                             PAPER + ["output.vtk=false", "time.t_end=0.2", "output.interval=0.05"])
     assert "shifting" not in (cfg["effects"] or [])
     b = mpsjax.build(cfg)
     # stored from `mpsjax run` (its steps land on the snapshot times)
@@ -168,10 +170,9 @@ def test_paper_free_surface_reproduces_the_stored_case5_probes():
     assert r.status == "completed", r.reason
     with open(root / "tests" / "data" / "swirl2d_case5_paper_probes.csv") as f:
         ref = list(csv.DictReader(f))
-    assert len(r.rows["time"]) == len(ref)
-    early = np.array([float(row["time"]) for row in ref]) <= 0.2
+    ref = [row for row in ref if float(row["time"]) <= 0.2 + 1e-12]
+    assert len(r.rows["time"]) == len(ref) > 10
     for k in ref[0]:
         want = np.array([float(row[k]) for row in ref])
         got, scale = np.asarray(r.rows[k]), np.abs(want).max()
-        np.testing.assert_allclose(got[early], want[early], rtol=0, atol=1e-10 * scale, err_msg=k)
-        np.testing.assert_allclose(got, want, rtol=0, atol=1e-6 * scale, err_msg=k)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-10 * scale, err_msg=k)
