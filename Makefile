@@ -15,11 +15,11 @@ demo: $(STAMP)
 	$(BIN)/mpsjax run configs/swirl2d.yaml --out runs/swirl2d
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n 2 --durations=25 tests
+	$(BIN)/python -m pytest -q -n 2 --dist worksteal --durations=25 tests
 
 # while iterating: everything but the long physics runs (marked heavy); CI runs `make test`
 test-quick: $(STAMP)
-	$(BIN)/python -m pytest -q -n 2 -m "not heavy" tests
+	$(BIN)/python -m pytest -q -n 2 --dist worksteal -m "not heavy" tests
 
 bench: $(STAMP)
 	$(BIN)/python scripts/bench.py

@@ -27,6 +27,7 @@ periodic images onto each other).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import math
 
@@ -217,6 +218,11 @@ def _counts(position, active, cutoff, r_search, bucket_capacity, table_size, per
 
 
 _counts_jit = jax.jit(_counts, static_argnums=(2, 3, 4, 5, 6))
+# the cell hashes of allocate's probe as one program (eagerly they were ~14 one-op compiles per
+# new particle count)
+@functools.partial(jax.jit, static_argnums=(1, 2, 3))
+def _hash_jit(position, cutoff, table, period):
+    return _hash(_cells(position, cutoff, period), table)
 
 
 def _build_hash(position, active, cutoff, capacity, bucket_capacity, table_size, period=()):
@@ -463,7 +469,7 @@ def allocate(position, active, r_search, skin, capacity_factor=1.5, backend="has
     n_active = max(int(np.sum(np.asarray(active))), 1)
     table = 1 << max(4, math.ceil(math.log2(8 * n_active)))
     # exact measurement with generous capacities, then spare room on top
-    hashes = np.asarray(_hash(_cells(position, cutoff, period), table))[np.asarray(active)]
+    hashes = np.asarray(_hash_jit(position, cutoff, table, period))[np.asarray(active)]
     probe_b = int(np.max(np.bincount(hashes, minlength=1)))
     mc, mt, mb = (int(v) for v in _counts_jit(position, active, cutoff, float(r_search),
                                                probe_b, table, period))  # mt: the compacted lists
