@@ -35,7 +35,7 @@ from .io import atomic_write_text as _atomic_write
 from .kernels import KERNELS
 from .model import Model, make_params
 from .plotting import plot_probes
-from .pressure import coarse_grid
+from .pressure import coarse_grid, preconditioner_for
 from .rows import columns
 from .scenes import SCENES, SceneData
 from .scheme import Scheme
@@ -125,11 +125,14 @@ def build(cfg: dict) -> Built:
     # initial number density (n^k of the first step, and (n_i)_s of eq. 11)
     n_init = initial_number_density(state, model)
     state = state.replace(n_init=n_init, number_density=n_init)
-    if pr["preconditioner"] == "two_level":
-        h, size = coarse_grid(data.position, np.asarray(state.active) & (np.asarray(data.kind) != DUMMY), l0,
-                              pr["coarse_cell"])
+    carriers = np.asarray(state.active) & (np.asarray(data.kind) != DUMMY)
+    if pr["preconditioner"] == "two_level" and any(data.period):
+        raise ConfigError(f"pressure.preconditioner: two_level has no periodic axes (scene "
+                          f"{cfg['scene']} is periodic); use jacobi or auto")
+    if preconditioner_for(pr["preconditioner"], int(carriers.sum()), any(data.period)) == "two_level":
+        h, size, degree = coarse_grid(data.position, carriers, l0, pr["coarse_cell"], re_lap)
         model = dataclasses.replace(model, preconditioner="two_level", coarse_cell=h,
-                                    coarse_size=size)
+                                    coarse_size=size, coarse_degree=degree)
     dv = cfg["divergence"]
     limits = Limits(t_end=t_end, pressure_max=dv["pressure_factor"] * data.pressure_scale,
                     velocity_max=dv["velocity_factor"] * data.velocity_scale,

@@ -57,8 +57,9 @@ DEFAULTS = {
         "ecs_gamma": 0.97,           # gamma of eq. 11
         "gc_det_min": 0.3,           # GC falls back to eq. 4 where det(d M_i) < this
         "normalisation": "lattice",  # lattice | paper (docs/method_notes.md)
-        "preconditioner": "jacobi",  # jacobi | two_level (aggregation coarse grid; docs/benchmarks.md)
-        "coarse_cell": 8.0,          # two_level: aggregate cell size in l0 (grown for big runs)
+        "preconditioner": "jacobi",  # jacobi | two_level (aggregation coarse grid) | auto (by size;
+                                     # docs/benchmarks.md "Pressure preconditioner by size")
+        "coarse_cell": 4.0,          # two_level: aggregate cell side in l0 (at least r_e)
     },
     "anticlustering": {
         "alpha": 3.0,                # alpha = 1 lets swirl3d Case 4 diverge at 0.42 s (docs)
@@ -411,7 +412,7 @@ def validate(cfg: dict) -> None:
     _num(cfg, "pressure.ecs_gamma", 0, 1, lo_open=True)
     _num(cfg, "pressure.gc_det_min", 0)
     _choice(cfg, "pressure.normalisation", ("lattice", "paper"))
-    _choice(cfg, "pressure.preconditioner", ("jacobi", "two_level"))
+    _choice(cfg, "pressure.preconditioner", ("jacobi", "two_level", "auto"))
     _num(cfg, "pressure.coarse_cell", 1.0)
     _num(cfg, "runtime.devices", 1, integer=True)
     _num(cfg, "runtime.processes", 1, integer=True)

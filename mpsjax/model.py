@@ -38,7 +38,8 @@ class Model:
     viscous_number: float
     preconditioner: str = "jacobi"  # PCG: jacobi | two_level (pressure.two_level)
     coarse_cell: float = 0.0        # two_level: aggregate cell size [m]
-    coarse_size: int = 0            # two_level: number of aggregates (static; extra cells merge)
+    coarse_size: int = 0            # two_level: number of aggregates (static; cells beyond: Jacobi)
+    coarse_degree: int = 0          # two_level: degree of the coarse Chebyshev solve
     surface_detection: str = "number_density"   # mpsjax.surface.DETECTIONS
     surface_width: float = 0.0      # band of the smooth Dirichlet condition (0: hard switch)
     surface_asymmetry: float = 0.2  # a_th of the 'asymmetry' detection

@@ -20,6 +20,7 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .surface import smoothstep
 
@@ -128,67 +129,147 @@ def make_operator(a, j, unknown, penalty=None):
     return matvec, minv
 
 
-def coarse_grid(position, mask, spacing, coarse_cell, max_size=800):
-    """Host-side sizing of the two-level preconditioner: the aggregate cell size h (at least
-    ``coarse_cell`` l0, grown until at most ``max_size`` cells are occupied) and the static
-    number of aggregates M (1.5 x the occupied cells, room for the flow to spread)."""
-    import numpy as np
+# pressure.preconditioner 'auto': two_level from this many pressure carriers on (where it was
+# faster than Jacobi in wall time, swirl3d: docs/benchmarks.md "Pressure preconditioner by size")
+AUTO_TWO_LEVEL = 30000
+
+
+def preconditioner_for(name, carriers, periodic):
+    """The preconditioner of setting ``name`` (jacobi | two_level | auto) for a run with
+    ``carriers`` pressure-carrying particles; 'auto' is jacobi on periodic axes (the coarse
+    cells do not wrap) and below ``AUTO_TWO_LEVEL``."""
+    if name != "auto":
+        return name
+    return "two_level" if carriers >= AUTO_TWO_LEVEL and not periodic else "jacobi"
+
+
+def coarse_grid(position, mask, spacing, coarse_cell, reach):
+    """Host-side sizing of the two-level preconditioner: the aggregate cell side h =
+    max(``coarse_cell`` l0, ``reach``) (``reach``: the Laplacian's r_e, so that every coupled pair
+    lies in the same or an adjacent cell), the static number of aggregates M (1.5 x the occupied
+    cells, room for the flow to spread) and the degree of the coarse Chebyshev solve,
+    ceil(2 M^(1/d)) (the coarse operator's condition number grows as (M^(1/d))^2).  The coarse
+    problem grows with N at a fixed h, so the outer CG's iteration count does not."""
     x = np.asarray(position)[np.asarray(mask)]
     d = x.shape[1]
-    h = coarse_cell * spacing
-    for _ in range(20):
-        count = len(np.unique(np.floor(x / h).astype(np.int64), axis=0))
-        if count <= max_size:
-            break
-        h *= (count / max_size) ** (1.0 / d) * 1.01
-    return h, int(np.ceil(1.5 * count)) + 8
+    h = max(coarse_cell * spacing, reach)
+    count = len(np.unique(np.floor(x / h).astype(np.int64), axis=0))
+    size = int(np.ceil(1.5 * count)) + 8
+    return h, size, int(np.ceil(2.0 * size ** (1.0 / d)))
 
 
-def aggregates(position, mask, h, size):
-    """Aggregate id of every particle: the rank of its cell of side ``h`` among the occupied
-    cells (cells beyond ``size`` share the last id); particles outside ``mask`` get ``size``."""
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Coarse:
+    """The aggregates of the two-level preconditioner: cells of side h on the particles' grid."""
+    ids: jax.Array          # (N,) aggregate of each particle; ``size`` = none (not coarse)
+    cell: jax.Array         # (N, d) cell coordinates of each particle
+    neighbors: jax.Array    # (size, 3^d) aggregate of each adjacent cell, ``size`` if none
+    size: int = dataclasses.field(metadata=dict(static=True))
+    degree: int = dataclasses.field(metadata=dict(static=True))
+
+
+def _offsets(d):
+    """The 3^d cell offsets in {-1, 0, 1}^d, index sum_ax (o_ax + 1) 3^ax."""
+    o = jnp.stack(jnp.meshgrid(*[jnp.arange(-1, 2)] * d, indexing="ij"), -1).reshape(-1, d)
+    return o[jnp.argsort(jnp.sum((o + 1) * 3 ** jnp.arange(d), axis=1))]
+
+
+def coarse_space(position, mask, h, size, degree):
+    """Aggregates = the occupied cells of side ``h`` (``mask`` particles only), numbered by the
+    rank of their cell key; cells beyond ``size`` are left out of the coarse space (Jacobi
+    alone there), so P stays piecewise constant on whole cells and A_c = P^T A P exact."""
+    d = position.shape[1]
     c = jnp.floor(position / h).astype(jnp.int64)
     big = jnp.asarray(1 << 40, jnp.int64)
     c = c - jnp.min(jnp.where(mask[:, None], c, big), axis=0)
     c = jnp.where(mask[:, None], c, 0)
     dims = jnp.max(c, axis=0) + 1
-    key = c[:, -1]
-    for ax in range(position.shape[1] - 2, -1, -1):
-        key = key * dims[ax] + c[:, ax]
-    key = jnp.where(mask, key, jnp.iinfo(jnp.int64).max)
+    stride = jnp.concatenate([jnp.ones(1, jnp.int64), jnp.cumprod(dims[:-1])])
+    key = jnp.where(mask, jnp.sum(c * stride, axis=1), jnp.iinfo(jnp.int64).max)
     order = jnp.argsort(key)
     ks = key[order]
     first = jnp.concatenate([jnp.ones(1, bool), ks[1:] != ks[:-1]])
-    ids = jnp.zeros(position.shape[0], jnp.int32).at[order].set(
-        (jnp.cumsum(first) - 1).astype(jnp.int32))
-    return jnp.where(mask, jnp.minimum(ids, size - 1), size)
+    rank = (jnp.cumsum(first) - 1).astype(jnp.int32)
+    ids = jnp.zeros(position.shape[0], jnp.int32).at[order].set(rank)
+    ids = jnp.where(mask & (ids < size), ids, size)
+    # the key and cell of each aggregate (sorted by key), then the aggregates next to it
+    slot = jnp.where(first & (rank < size) & mask[order], rank, size)
+    ukey = jnp.full(size + 1, jnp.iinfo(jnp.int64).max, jnp.int64).at[slot].set(ks)[:size]
+    ucell = jnp.zeros((size + 1, d), jnp.int64).at[slot].set(c[order])[:size]
+    nc = ucell[:, None, :] + _offsets(d)[None]
+    inside = jnp.all((nc >= 0) & (nc < dims), axis=2) & (ukey[:, None] < jnp.iinfo(jnp.int64).max)
+    nkey = jnp.sum(nc * stride, axis=2)
+    pos = jnp.minimum(jnp.searchsorted(ukey, nkey), size - 1).astype(jnp.int32)
+    nbr = jnp.where(inside & (ukey[pos] == nkey), pos, size)
+    nbr = nbr.at[:, nbr.shape[1] // 2].set(jnp.arange(size, dtype=jnp.int32))  # empty: itself
+    return Coarse(ids=ids, cell=c.astype(jnp.int32), neighbors=nbr, size=size, degree=degree)
 
 
-def two_level(a, j, unknown, ids, size, penalty=None):
-    """Additive two-level preconditioner M^-1 = D^-1 + P A_c^-1 P^T for the PPE operator of
-    ``make_operator`` (Nicolaides 1987 / aggregation AMG): P is piecewise constant over the
-    aggregates ``ids`` of the unknown rows, A_c = P^T A P is assembled by scattering the pair
-    coefficients and factored by Cholesky.  Symmetric positive definite, so PCG stays exact; it
-    removes the slow, smooth error modes that make Jacobi-PCG's iteration count grow with the
-    domain size.  Falls back to Jacobi if the factorisation is not finite."""
-    _, minv = make_operator(a, j, unknown, penalty)
+def coarse_operator(a, j, unknown, coarse, penalty=None):
+    """A_c = P^T A P as a 3^d-point stencil on the aggregates (row I, offset o: the coupling to
+    the adjacent cell I + o), scattered from the pair coefficients: the centre holds
+    sum_{i in I} a_ii - sum_{i, j in I} a_ij, offset o holds -sum_{i in I, j in I+o} a_ij."""
+    d, size = coarse.cell.shape[1], coarse.size
     diag = jnp.sum(a, axis=1) + (0.0 if penalty is None else penalty)
-    gi = jnp.where(unknown, ids, size)
-    off = jnp.where(unknown[j] & unknown[:, None], a, 0.0)
-    ac = jnp.zeros((size + 1, size + 1), a.dtype)
-    ac = ac.at[gi, gi].add(jnp.where(unknown, diag, 0.0))
-    ac = ac.at[jnp.broadcast_to(gi[:, None], j.shape), gi[j]].add(-off)[:size, :size]
-    dc = jnp.diag(ac)
-    ac = ac + jnp.diag(jnp.where(dc > 0, 1e-10 * dc, 1.0))   # empty aggregates: identity
-    chol = jnp.linalg.cholesky(ac)
-    ok = jnp.all(jnp.isfinite(chol))
-    chol = jnp.where(ok, chol, jnp.eye(size, dtype=a.dtype))
+    gi = jnp.where(unknown, coarse.ids, size)
+    delta = coarse.cell[j] - coarse.cell[:, None, :]
+    adjacent = jnp.all(jnp.abs(delta) <= 1, axis=2)
+    o = jnp.sum((jnp.clip(delta, -1, 1) + 1) * 3 ** jnp.arange(d), axis=2)
+    off = jnp.where(unknown[j] & unknown[:, None] & adjacent, a, 0.0)
+    nst = 3 ** d
+    s = jax.ops.segment_sum(-off.ravel(), (gi[:, None] * nst + o).ravel(),
+                            num_segments=(size + 1) * nst)
+    s = s + jax.ops.segment_sum(jnp.where(unknown, diag, 0.0), gi * nst + nst // 2,
+                                num_segments=(size + 1) * nst)
+    s = s.reshape(size + 1, nst)[:size]
+    empty = s[:, nst // 2] <= 0
+    return s.at[:, nst // 2].set(jnp.where(empty, 1.0, s[:, nst // 2]))   # empty: identity
+
+
+def chebyshev(matvec, dinv, r, degree, lmax):
+    """Chebyshev iteration (Saad, Iterative Methods, 2nd ed., Alg. 12.1) for D^-1 A y = D^-1 r
+    from y = 0 on the interval [lmax / degree^2, lmax]: a fixed polynomial p(D^-1 A) D^-1 r,
+    so linear, symmetric and, for lmax >= lambda_max(D^-1 A), positive definite."""
+    lmin = lmax / degree**2
+    theta, delta = 0.5 * (lmax + lmin), 0.5 * (lmax - lmin)
+    sigma = theta / delta
+    res = dinv * r
+    dy = res / theta
+
+    def body(_, c):
+        y, dy, res, rho = c
+        res = res - dinv * matvec(dy)
+        rho_new = 1.0 / (2.0 * sigma - rho)
+        dy = rho_new * rho * dy + (2.0 * rho_new / delta) * res
+        return y + dy, dy, res, rho_new
+
+    return jax.lax.fori_loop(0, degree - 1, body, (dy, dy, res, 1.0 / sigma))[0]
+
+
+def two_level(a, j, unknown, coarse, penalty=None):
+    """Additive two-level preconditioner M^-1 = D^-1 + P B_c P^T for the PPE operator of
+    ``make_operator`` (Nicolaides 1987; aggregation AMG, Vanek et al. 1996, unsmoothed): P is
+    piecewise constant over the cells of ``coarse`` (``coarse_space``), A_c = P^T A P its
+    stencil (``coarse_operator``) and B_c ~ A_c^-1 a Chebyshev polynomial of the Jacobi-scaled
+    A_c (``chebyshev``; lambda_max bounded by Gershgorin's discs).  Linear and symmetric
+    positive definite, so PCG stays exact; it removes the smooth error modes that make
+    Jacobi-PCG's iteration count grow with the domain size, at a cost linear in N."""
+    _, minv = make_operator(a, j, unknown, penalty)
+    s = coarse_operator(a, j, unknown, coarse, penalty)
+    size, centre = coarse.size, s.shape[1] // 2
+    dc = s[:, centre]
+    lmax = jnp.max(jnp.sum(jnp.abs(s), axis=1) / dc)          # Gershgorin bound of D^-1 A_c
+    gi = jnp.where(unknown, coarse.ids, size)
+    nbr = coarse.neighbors
+
+    def matvec_c(y):
+        return jnp.sum(s * jnp.concatenate([y, jnp.zeros(1, y.dtype)])[nbr], axis=1)
 
     def precond(r):
-        rc = jnp.zeros(size + 1, r.dtype).at[gi].add(r)[:size]
-        yc = jax.scipy.linalg.cho_solve((chol, True), rc)
-        coarse = jnp.where(unknown, jnp.concatenate([yc, jnp.zeros(1, r.dtype)])[gi], 0.0)
-        return minv * r + jnp.where(ok, coarse, 0.0)
+        rc = jax.ops.segment_sum(r, gi, num_segments=size + 1)[:size]
+        yc = chebyshev(matvec_c, 1.0 / dc, rc, coarse.degree, lmax)
+        return minv * r + jnp.concatenate([yc, jnp.zeros(1, r.dtype)])[gi]
 
     return precond
 
@@ -205,7 +286,7 @@ def solve(a, j, unknown, rhs, x0, tol, maxiter, coarse=None, known=None, penalty
     """Solve A p = rhs (rhs already zero off the unknown rows) by PCG; gradients by the implicit
     function theorem (custom_linear_solve: the backward pass is one more CG solve).
 
-    ``coarse``: None (Jacobi) or (aggregate ids, number of aggregates) for ``two_level``.
+    ``coarse``: None (Jacobi) or the ``Coarse`` aggregates of ``two_level``.
     ``known``: None (p = 0 off the unknown rows) or the non-zero Dirichlet values there: the
     operator stays the symmetric one of ``make_operator`` and the known values move to the rhs,
     -<lap p>_i = rhs_i  =>  sum_j a_ij (p_i - p_j) = rhs_i + sum_{j known} a_ij p_j.
@@ -226,7 +307,7 @@ def solve(a, j, unknown, rhs, x0, tol, maxiter, coarse=None, known=None, penalty
         def precond(r):
             return minv_c * r
     else:
-        precond = two_level(jax.lax.stop_gradient(a), j, unknown, coarse[0], coarse[1],
+        precond = two_level(jax.lax.stop_gradient(a), j, unknown, coarse,
                             None if penalty is None else jax.lax.stop_gradient(penalty))
 
     def _solve(mv, b):

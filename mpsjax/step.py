@@ -64,8 +64,8 @@ def _solve(model, params, state, p1, pm, x_star, rhs, surface, s_ind, unknown):
         penalty = pressure.surface_penalty(a, s_ind)
     coarse = None
     if model.preconditioner == "two_level":
-        coarse = (pressure.aggregates(x_star, unknown, model.coarse_cell, model.coarse_size),
-                  model.coarse_size)
+        coarse = pressure.coarse_space(x_star, unknown, model.coarse_cell, model.coarse_size,
+                                       model.coarse_degree)
     known = None
     if "surface_tension" in model.effects:   # Laplace pressure on the free surface
         known = laplace_pressure(model, params, state, p1, surface)

@@ -8,6 +8,11 @@ from mpsjax import kernels, neighbors, operators as op, pressure
 
 
 def _system(rng, d=2, n=12, jitter=0.1):
+    return _system_at(rng, d, n, jitter)[1:]
+
+
+def _system_at(rng, d=2, n=12, jitter=0.1):
+    """(positions, a, pairs, unknown, rhs) of the PPE on a jittered lattice."""
     l0, re = 1.0, 2.1
     x = lattice(n, d, l0) + rng.uniform(-jitter, jitter, (n**d, d))
     act = np.ones(len(x), bool)
@@ -19,7 +24,7 @@ def _system(rng, d=2, n=12, jitter=0.1):
     unknown = ~op.free_surface(n, lc.n0, 0.97)
     a = op.laplacian_coefficients("hl", p, k, re, lc, p.valid)
     rhs = jnp.where(unknown, jnp.asarray(rng.normal(size=len(x))), 0.0)
-    return a, p, unknown, rhs
+    return x, a, p, unknown, rhs
 
 
 def _dense(a, p, unknown):
@@ -107,44 +112,74 @@ def test_sources_signs(d):
     assert float(pressure.source_ecs(0.0, 0.1, 2.1, 2.0, 2.0, 2.0, 0.97, 1e-3)) > 0
 
 
+def _coarse(x, unknown, l0, cell=4.0, re=2.1):
+    h, size, degree = pressure.coarse_grid(x, unknown, l0, cell, re * l0)
+    return pressure.coarse_space(jnp.asarray(x), unknown, h, size, degree)
+
+
 # float32: 1e-4, since its reachable residual on this 60 x 60 patch is ~1e-5 (eps cond(A))
 @pytest.mark.parametrize("dtype,tol", [(jnp.float64, 1e-10), (jnp.float32, 1e-4)])
 def test_two_level_preconditioner_same_solution_fewer_iterations(rng, dtype, tol):
-    """The aggregation preconditioner is SPD (P^T A P assembled exactly), so PCG reaches the
-    Jacobi-PCG solution; on a 60x60 patch with a smooth source Jacobi needs ~130 iterations
-    (growing linearly with the patch size), the two-level one under half."""
+    """The aggregation preconditioner is SPD (P^T A P assembled exactly, a Chebyshev polynomial
+    of it), so PCG reaches the Jacobi-PCG solution; on a 60x60 patch with a smooth source
+    Jacobi needs ~130 iterations (growing linearly with the patch size), the two-level one under
+    half."""
     l0, n = 1.0, 60
     a, p, unknown, _ = _system(rng, n=n, jitter=0.01)
     rhs = jnp.where(unknown, 1.0, 0.0)
-    x = jnp.asarray(lattice(n, 2, l0))
-    h, size = pressure.coarse_grid(x, unknown, l0, 4.0)
-    ids = pressure.aggregates(x, unknown, h, size)
-    assert int(jnp.max(jnp.where(unknown, ids, 0))) < size and bool(jnp.all(ids[~unknown] == size))
+    x = lattice(n, 2, l0)
+    co = _coarse(x, unknown, l0)
+    assert int(jnp.max(jnp.where(unknown, co.ids, 0))) < co.size
+    assert bool(jnp.all(co.ids[~unknown] == co.size))
     a_, rhs_ = a.astype(dtype), rhs.astype(dtype)
     x0 = jnp.zeros_like(rhs_)
     xj, ij = jax.jit(lambda a, b: pressure.solve(a, p.j, unknown, b, x0, tol, 5000))(a_, rhs_)
     xt, it = jax.jit(lambda a, b: pressure.solve(a, p.j, unknown, b, x0, tol, 5000,
-                                                 coarse=(ids, size)))(a_, rhs_)
+                                                 coarse=co))(a_, rhs_)
     assert bool(ij.converged) and bool(it.converged)
     assert int(ij.iterations) > (100 if dtype == jnp.float64 else 50)
     assert int(it.iterations) < 0.6 * int(ij.iterations)
     scale = float(jnp.max(jnp.abs(xj)))
     assert float(jnp.max(jnp.abs(xt - xj))) < 1e3 * tol * scale
-    # the preconditioner itself is symmetric
+    # the preconditioner itself is symmetric and positive definite
     cols = np.arange(0, len(rhs), 211)
     units = jnp.eye(len(rhs))[cols]
-    sub = np.asarray(jax.jit(lambda a, u: jax.vmap(pressure.two_level(a, p.j, unknown, ids, size))(u))(
+    sub = np.asarray(jax.jit(lambda a, u: jax.vmap(pressure.two_level(a, p.j, unknown, co))(u))(
         a, units))[:, cols]
     assert np.allclose(sub, sub.T, atol=1e-12 * np.abs(sub).max())
+    assert np.linalg.eigvalsh(0.5 * (sub + sub.T)).min() > 0
+
+
+def test_coarse_operator_is_the_galerkin_product(rng):
+    """The stencil A_c equals P^T A P of the dense operator (P: piecewise constant over the
+    aggregates), in 3D with particles dropped from the coarse space (cells beyond its size)."""
+    l0 = 1.0
+    x, a, p, unknown, _ = _system_at(rng, d=3, n=9, jitter=0.2)
+    h, size, degree = pressure.coarse_grid(x, unknown, l0, 2.2, 2.1)
+    for m in (size, size // 3):      # all cells, and only the first third
+        co = pressure.coarse_space(jnp.asarray(x), unknown, h, m, degree)
+        s = np.asarray(pressure.coarse_operator(a, p.j, unknown, co))
+        ids, nbr = np.asarray(co.ids), np.asarray(co.neighbors)
+        P = np.zeros((len(ids), m))
+        inc = np.asarray(unknown) & (ids < m)
+        P[np.where(inc)[0], ids[inc]] = 1.0
+        ref = P.T @ _dense(a, p, unknown) @ P
+        ac = np.zeros((m, m))
+        for i in range(m):
+            for o in range(s.shape[1]):
+                if nbr[i, o] < m:
+                    ac[i, nbr[i, o]] += s[i, o]
+        occupied = np.diag(ref) > 0
+        ref[~occupied, ~occupied] = 1.0            # empty aggregates: identity
+        np.testing.assert_allclose(ac, ref, atol=1e-12 * np.abs(ref).max())
+        assert occupied.sum() == min(m, len(np.unique(ids[np.asarray(unknown)])))
 
 
 def test_two_level_gradient_matches_jacobi(rng):
     """d(sum p)/d(rhs) through custom_linear_solve does not depend on the preconditioner."""
     l0 = 1.0
     a, p, unknown, rhs = _system(rng, n=16)
-    x = jnp.asarray(lattice(16, 2, l0))
-    h, size = pressure.coarse_grid(x, unknown, l0, 4.0)
-    ids = pressure.aggregates(x, unknown, h, size)
+    co = _coarse(lattice(16, 2, l0), unknown, l0)
 
     def f(scale, coarse):
         sol, _ = pressure.solve(a * scale, p.j, unknown, rhs, jnp.zeros_like(rhs), 1e-12, 2000,
@@ -152,5 +187,5 @@ def test_two_level_gradient_matches_jacobi(rng):
         return jnp.sum(sol**2)
 
     gj = jax.jit(jax.grad(lambda s: f(s, None)))(1.3)
-    gt = jax.jit(jax.grad(lambda s: f(s, (ids, size))))(1.3)
+    gt = jax.jit(jax.grad(lambda s: f(s, co)))(1.3)
     assert gt == pytest.approx(float(gj), rel=1e-7)
