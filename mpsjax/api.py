@@ -92,6 +92,9 @@ def build(cfg: dict) -> Built:
     lc_n = op.lattice_constants(kernel, re_n, l0, d, norm)
     lc_lap = op.lattice_constants(kernel, re_lap, l0, d, norm)
     data = scene.builder(cfg, scene)
+    if cfg["pressure"]["preconditioner"] == "two_level" and any(data.period):
+        raise ConfigError(f"pressure.preconditioner: two_level has no periodic axes (scene "
+                          f"{cfg['scene']} is periodic); use jacobi or auto")
     effects = tuple(cfg["effects"] if cfg["effects"] is not None else scene.effects)
     if scheme.anticlustering and "anticlustering" not in effects:
         effects = effects + ("anticlustering",)
@@ -126,9 +129,6 @@ def build(cfg: dict) -> Built:
     n_init = initial_number_density(state, model)
     state = state.replace(n_init=n_init, number_density=n_init)
     carriers = np.asarray(state.active) & (np.asarray(data.kind) != DUMMY)
-    if pr["preconditioner"] == "two_level" and any(data.period):
-        raise ConfigError(f"pressure.preconditioner: two_level has no periodic axes (scene "
-                          f"{cfg['scene']} is periodic); use jacobi or auto")
     if preconditioner_for(pr["preconditioner"], int(carriers.sum()), any(data.period)) == "two_level":
         h, size, degree = coarse_grid(data.position, carriers, l0, pr["coarse_cell"], re_lap)
         model = dataclasses.replace(model, preconditioner="two_level", coarse_cell=h,
@@ -214,6 +214,8 @@ def summary(b: Built, res: Result) -> dict:
         "compile_time_s": res.compile_time_s,
         "cg_iterations_mean": res.cg_iterations_mean,
         "cg_iterations_max": res.cg_iterations_max,
+        "preconditioner": b.model.preconditioner,   # resolved ('auto' -> jacobi | two_level)
+        "coarse_size": b.model.coarse_size,
         "max_abs_pressure": res.max_abs_pressure,
         "neighbor_reallocations": res.reallocations,
         "particle_steps_per_s": res.steps * int(np.sum(np.asarray(res.state.active)))

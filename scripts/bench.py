@@ -5,10 +5,13 @@ own process (clean peak RSS).  Prints a markdown table; targets in docs/benchmar
 
     .venv/bin/python scripts/bench.py [--quick] [--paper]
     .venv/bin/python scripts/bench.py --scaling [--sizes 0.05,0.025,0.0125] [--set key=value ...]
+                                      [--preconditioner jacobi,two_level,auto]
 
 --scaling runs swirl3d Case 4 in float64 at l0 = 0.05, 0.025, 0.0125 (9,261 / 68,921 / 531,441
-particles, a few steps each, see SCALING) and prints us per particle-step, CG iterations per step,
-peak RSS, and the memory slope per particle between consecutive sizes (issue 15).
+particles, a few steps each, see SCALING) and prints, per preconditioner (``--preconditioner``,
+comma-separated, default the config's) and size, us per particle-step, CG iterations per step,
+peak RSS, and the memory slope per particle between consecutive sizes (issue 15), then the ratios
+largest / smallest size.
 
 --paper runs every case a second time, alternated, with the paper's free surface and switches
 (mpsjax.surface.PAPER_SETTINGS, no 'shifting') and adds the ms/step ratio of the two.
@@ -65,28 +68,37 @@ def _child(root, scene, variant, ov):
     return json.loads(line[0][7:])
 
 
-def scaling(root, spacings, extra):
+def scaling(root, spacings, extra, preconditioners=(None,)):
     """swirl3d Case 4, float64, at each spacing: the table of issue 15 (memory and linear cost)."""
     t_end = dict(SCALING)
-    print("| l0 | particles | steps | status | us/particle-step | CG it/step | peak RSS MB "
-          "| RSS slope kB/particle | compile s |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    prev = None
-    for l0 in spacings:
-        ov = ["scheme=MPS-HS-HL-ECS-GC-BK-AC", "precision=float64", f"particles.spacing={l0}",
-              f"time.t_end={t_end.get(l0, 0.02 * l0 / 0.05)}", *extra]
-        s = _child(root, "swirl3d", "default", ov)
-        if s is None:
-            print(f"| {l0} | - | - | failed | - | - | - | - | - |", flush=True)
-            continue
-        n, steps = s["n_particles"], max(s["steps"], 1)
-        us = 1e6 * s["wall_time_s"] / (steps * n)
-        slope = "-" if prev is None else \
-            f"{1e3 * (s['peak_rss_mb'] - prev[1]) * 1.048576 / (n - prev[0]):.2f}"
-        print(f"| {l0} | {n} | {s['steps']} | {s['status']} | {us:.1f} "
-              f"| {s['cg_iterations_mean']:.1f} | {s['peak_rss_mb']:.0f} | {slope} "
-              f"| {s['compile_time_s']:.1f} |", flush=True)
-        prev = (n, s["peak_rss_mb"])
+    print("| preconditioner | l0 | particles | steps | status | us/particle-step | CG it/step "
+          "| peak RSS MB | RSS slope kB/particle | compile s |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for pc in preconditioners:
+        prev, first = None, None
+        for l0 in spacings:
+            ov = ["scheme=MPS-HS-HL-ECS-GC-BK-AC", "precision=float64", f"particles.spacing={l0}",
+                  f"time.t_end={t_end.get(l0, 0.02 * l0 / 0.05)}", *extra]
+            ov += [] if pc is None else [f"pressure.preconditioner={pc}"]
+            s = _child(root, "swirl3d", "default", ov)
+            if s is None:
+                print(f"| {pc} | {l0} | - | - | failed | - | - | - | - | - |", flush=True)
+                continue
+            n, steps = s["n_particles"], max(s["steps"], 1)
+            us = 1e6 * s["wall_time_s"] / (steps * n)
+            slope = "-" if prev is None else \
+                f"{1e3 * (s['peak_rss_mb'] - prev[1]) * 1.048576 / (n - prev[0]):.2f}"
+            used = s["preconditioner"] + (f" ({s['coarse_size']} cells)"
+                                          if s["preconditioner"] == "two_level" else "")
+            print(f"| {pc or 'config'}: {used} | {l0} | {n} | {s['steps']} | {s['status']} "
+                  f"| {us:.1f} | {s['cg_iterations_mean']:.1f} | {s['peak_rss_mb']:.0f} | {slope} "
+                  f"| {s['compile_time_s']:.1f} |", flush=True)
+            prev = (n, s["peak_rss_mb"])
+            first = first or (us, s["cg_iterations_mean"])
+            last = (us, s["cg_iterations_mean"])
+        if first and len(spacings) > 1:
+            print(f"| {pc or 'config'}: largest / smallest | | | | | {last[0] / first[0]:.2f} "
+                  f"| {last[1] / first[1]:.2f} | | | |", flush=True)
 
 
 def main():
@@ -97,10 +109,13 @@ def main():
     ap.add_argument("--sizes", default=",".join(str(l0) for l0, _ in SCALING),
                     help="--scaling: comma-separated spacings l0")
     ap.add_argument("--set", action="append", default=[], help="--scaling: extra key=value")
+    ap.add_argument("--preconditioner", default=None,
+                    help="--scaling: comma-separated pressure.preconditioner values, one table each")
     args = ap.parse_args()
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     if args.scaling:
-        scaling(root, [float(v) for v in args.sizes.split(",")], args.set)
+        pcs = args.preconditioner.split(",") if args.preconditioner else [None]
+        scaling(root, [float(v) for v in args.sizes.split(",")], args.set, pcs)
         return
     rows = []
     for scene, ov in CASES:

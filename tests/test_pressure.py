@@ -1,10 +1,16 @@
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import mpsjax
 from conftest import lattice
 from mpsjax import kernels, neighbors, operators as op, pressure
+from mpsjax.config import ConfigError
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _system(rng, d=2, n=12, jitter=0.1):
@@ -28,17 +34,15 @@ def _system_at(rng, d=2, n=12, jitter=0.1):
 
 
 def _dense(a, p, unknown):
-    N = a.shape[0]
-    A = np.zeros((N, N))
+    """The operator of pressure.make_operator as a dense matrix."""
     a, j, un = np.asarray(a), np.asarray(p.j), np.asarray(unknown)
-    for i in range(N):
-        if not un[i]:
-            A[i, i] = 1.0
-            continue
-        A[i, i] = a[i].sum()
-        for k in range(a.shape[1]):
-            if un[j[i, k]]:
-                A[i, j[i, k]] -= a[i, k]
+    N = a.shape[0]
+    inside = j < N
+    jj = np.where(inside, j, 0)
+    A = np.diag(np.where(un, a.sum(axis=1), 1.0))
+    rows = np.broadcast_to(np.arange(N)[:, None], j.shape)
+    coupled = un[:, None] & inside & un[jj]
+    np.add.at(A, (rows[coupled], jj[coupled]), -a[coupled])
     return A
 
 
@@ -134,8 +138,8 @@ def test_two_level_preconditioner_same_solution_fewer_iterations(rng, dtype, tol
     a_, rhs_ = a.astype(dtype), rhs.astype(dtype)
     x0 = jnp.zeros_like(rhs_)
     xj, ij = jax.jit(lambda a, b: pressure.solve(a, p.j, unknown, b, x0, tol, 5000))(a_, rhs_)
-    xt, it = jax.jit(lambda a, b: pressure.solve(a, p.j, unknown, b, x0, tol, 5000,
-                                                 coarse=co))(a_, rhs_)
+    xt, it = jax.jit(lambda a, b, co: pressure.solve(a, p.j, unknown, b, x0, tol, 5000,
+                                                     coarse=co))(a_, rhs_, co)
     assert bool(ij.converged) and bool(it.converged)
     assert int(ij.iterations) > (100 if dtype == jnp.float64 else 50)
     assert int(it.iterations) < 0.6 * int(ij.iterations)
@@ -144,8 +148,8 @@ def test_two_level_preconditioner_same_solution_fewer_iterations(rng, dtype, tol
     # the preconditioner itself is symmetric and positive definite
     cols = np.arange(0, len(rhs), 211)
     units = jnp.eye(len(rhs))[cols]
-    sub = np.asarray(jax.jit(lambda a, u: jax.vmap(pressure.two_level(a, p.j, unknown, co))(u))(
-        a, units))[:, cols]
+    sub = np.asarray(jax.jit(lambda a, u, co: jax.vmap(pressure.two_level(a, p.j, unknown, co))(
+        u))(a, units, co))[:, cols]
     assert np.allclose(sub, sub.T, atol=1e-12 * np.abs(sub).max())
     assert np.linalg.eigvalsh(0.5 * (sub + sub.T)).min() > 0
 
@@ -175,6 +179,35 @@ def test_coarse_operator_is_the_galerkin_product(rng):
         assert occupied.sum() == min(m, len(np.unique(ids[np.asarray(unknown)])))
 
 
+def test_two_level_in_3d_matches_the_dense_solve_in_fewer_iterations(rng):
+    """14^3 jittered lattice, free surface all round (as swirl3d): two-level PCG (cells of
+    2.1 l0) reaches the dense solution to 1e-9 in under 3/4 of Jacobi-PCG's iterations
+    (measured 27 against 44 at 16^3)."""
+    x, a, p, unknown, _ = _system_at(rng, d=3, n=14, jitter=0.05)
+    rhs = jnp.where(unknown, 1.0, 0.0)
+    h, size, degree = pressure.coarse_grid(x, unknown, 1.0, 2.1, 2.1)
+
+    @jax.jit
+    def run(a, j, un, b, x):
+        co = None if x is None else pressure.coarse_space(x, un, h, size, degree)
+        return pressure.solve(a, j, un, b, jnp.zeros_like(b), 1e-11, 2000, coarse=co)
+
+    xt, it = run(a, p.j, unknown, rhs, jnp.asarray(x))
+    _, ij = run(a, p.j, unknown, rhs, None)
+    ref = np.linalg.solve(_dense(a, p, unknown), np.asarray(rhs))
+    assert bool(it.converged) and float(it.residual) <= 1e-11
+    np.testing.assert_allclose(np.asarray(xt), ref, atol=1e-9 * np.abs(ref).max())
+    assert int(it.iterations) < 0.75 * int(ij.iterations), (int(it.iterations), int(ij.iterations))
+
+
+def test_auto_preconditioner_by_size_and_periodic_axes():
+    assert pressure.preconditioner_for("auto", pressure.AUTO_TWO_LEVEL - 1, False) == "jacobi"
+    assert pressure.preconditioner_for("auto", pressure.AUTO_TWO_LEVEL, False) == "two_level"
+    assert pressure.preconditioner_for("auto", 10 * pressure.AUTO_TWO_LEVEL, True) == "jacobi"
+    assert pressure.preconditioner_for("jacobi", 10 * pressure.AUTO_TWO_LEVEL, False) == "jacobi"
+    assert pressure.preconditioner_for("two_level", 10, False) == "two_level"
+
+
 def test_two_level_gradient_matches_jacobi(rng):
     """d(sum p)/d(rhs) through custom_linear_solve does not depend on the preconditioner."""
     l0 = 1.0
@@ -187,5 +220,12 @@ def test_two_level_gradient_matches_jacobi(rng):
         return jnp.sum(sol**2)
 
     gj = jax.jit(jax.grad(lambda s: f(s, None)))(1.3)
-    gt = jax.jit(jax.grad(lambda s: f(s, co)))(1.3)
+    gt = jax.jit(jax.grad(f))(1.3, co)
     assert gt == pytest.approx(float(gj), rel=1e-7)
+
+
+def test_two_level_on_periodic_axes_is_a_config_error():
+    cfg = mpsjax.load_config(str(ROOT / "configs" / "rayleigh_plateau3d.yaml"), [
+        "particles.spacing=6.25e-5", "pressure.preconditioner=two_level"])
+    with pytest.raises(ConfigError, match="pressure.preconditioner: two_level has no periodic"):
+        mpsjax.build(cfg)
