@@ -129,9 +129,10 @@ def make_operator(a, j, unknown, penalty=None):
     return matvec, minv
 
 
-# pressure.preconditioner 'auto': two_level from this many pressure carriers on (where it was
-# faster than Jacobi in wall time, swirl3d: docs/benchmarks.md "Pressure preconditioner by size")
-AUTO_TWO_LEVEL = 30000
+# pressure.preconditioner 'auto': two_level from this many pressure carriers on (swirl3d: the
+# same CPU time per step as Jacobi at 68,921, 5-10 % less at 195,112; docs/benchmarks.md
+# "Pressure preconditioner by size")
+AUTO_TWO_LEVEL = 100_000
 
 
 def preconditioner_for(name, carriers, periodic):
