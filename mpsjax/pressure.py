@@ -149,15 +149,16 @@ def coarse_grid(position, mask, spacing, coarse_cell, reach):
     max(``coarse_cell`` l0, ``reach``) (``reach``: the Laplacian's r_e, so that every coupled pair
     lies in the same or an adjacent cell), the static number of aggregates M (1.5 x the occupied
     cells, room for the flow to spread) and the degree of the coarse Chebyshev solve,
-    ceil(M^(1/d)) (the coarse operator's condition number grows as (M^(1/d))^2; measured
-    enough on swirl3d, docs/benchmarks.md).  The coarse
+    max(2, ceil(M^(1/d) / 3)): the coarse operator's condition number grows as M^(2/d), and on
+    swirl3d (M^(1/3) = 12) degree 4 gave the outer iterations of the exact coarse solve
+    (docs/benchmarks.md).  The coarse
     problem grows with N at a fixed h, so the outer CG's iteration count does not."""
     x = np.asarray(position)[np.asarray(mask)]
     d = x.shape[1]
     h = max(coarse_cell * spacing, reach)
     count = len(np.unique(np.floor(x / h).astype(np.int64), axis=0))
     size = int(np.ceil(1.5 * count)) + 8
-    return h, size, int(np.ceil(size ** (1.0 / d)))
+    return h, size, max(2, int(np.ceil(size ** (1.0 / d) / 3.0)))
 
 
 @jax.tree_util.register_dataclass
