@@ -57,8 +57,8 @@ DEFAULTS = {
         "ecs_gamma": 0.97,           # gamma of eq. 11
         "gc_det_min": 0.3,           # GC falls back to eq. 4 where det(d M_i) < this
         "normalisation": "lattice",  # lattice | paper (docs/method_notes.md)
-        "preconditioner": "jacobi",  # jacobi | two_level (aggregation coarse grid) | auto (by size;
-                                     # docs/benchmarks.md "Pressure preconditioner by size")
+        "preconditioner": "auto",    # jacobi | two_level (aggregation coarse grid) | auto: two_level
+                                     # from pressure.AUTO_TWO_LEVEL particles (docs/benchmarks.md)
         "coarse_cell": 4.0,          # two_level: aggregate cell side in l0 (at least r_e)
     },
     "anticlustering": {

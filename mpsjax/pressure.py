@@ -129,10 +129,10 @@ def make_operator(a, j, unknown, penalty=None):
     return matvec, minv
 
 
-# pressure.preconditioner 'auto': two_level from this many pressure carriers on (swirl3d: the
-# same CPU time per step as Jacobi at 68,921, 5-10 % less at 195,112; docs/benchmarks.md
-# "Pressure preconditioner by size")
-AUTO_TWO_LEVEL = 100_000
+# pressure.preconditioner 'auto' (the default): two_level from this many pressure carriers on
+# (swirl3d, quiet machine, alternated: as fast as Jacobi or slower at 9,261, 2-6 % faster per
+# step at 68,921, 18 % at 195,112; docs/benchmarks.md "Pressure preconditioner by size")
+AUTO_TWO_LEVEL = 50_000
 
 
 def preconditioner_for(name, carriers, periodic):
