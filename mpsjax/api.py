@@ -36,7 +36,7 @@ from .io import atomic_write_text as _atomic_write
 from .kernels import KERNELS
 from .model import Model, make_params
 from .plotting import plot_particles, plot_probes
-from .pressure import coarse_grid
+from .pressure import coarse_grid, preconditioner_for
 from .rows import columns
 from .scenes import SCENES, SceneData
 from .scheme import Scheme
@@ -93,6 +93,9 @@ def build(cfg: dict) -> Built:
     lc_n = op.lattice_constants(kernel, re_n, l0, d, norm)
     lc_lap = op.lattice_constants(kernel, re_lap, l0, d, norm)
     data = scene.builder(cfg, scene)
+    if cfg["pressure"]["preconditioner"] == "two_level" and any(data.period):
+        raise ConfigError(f"pressure.preconditioner: two_level has no periodic axes (scene "
+                          f"{cfg['scene']} is periodic); use jacobi or auto")
     effects = tuple(cfg["effects"] if cfg["effects"] is not None else scene.effects)
     if scheme.anticlustering and "anticlustering" not in effects:
         effects = effects + ("anticlustering",)
@@ -131,11 +134,11 @@ def build(cfg: dict) -> Built:
     # initial number density (n^k of the first step, and (n_i)_s of eq. 11)
     n_init = initial_number_density(state, model)
     state = state.replace(n_init=n_init, number_density=n_init)
-    if pr["preconditioner"] == "two_level":
-        h, size = coarse_grid(data.position, np.asarray(state.active) & (np.asarray(data.kind) != DUMMY), l0,
-                              pr["coarse_cell"])
+    carriers = np.asarray(state.active) & (np.asarray(data.kind) != DUMMY)
+    if preconditioner_for(pr["preconditioner"], int(carriers.sum()), any(data.period)) == "two_level":
+        h, size, degree = coarse_grid(data.position, carriers, l0, pr["coarse_cell"], re_lap)
         model = dataclasses.replace(model, preconditioner="two_level", coarse_cell=h,
-                                    coarse_size=size)
+                                    coarse_size=size, coarse_degree=degree)
     dv = cfg["divergence"]
     limits = Limits(t_end=t_end, pressure_max=dv["pressure_factor"] * data.pressure_scale,
                     velocity_max=dv["velocity_factor"] * data.velocity_scale,
@@ -217,6 +220,8 @@ def summary(b: Built, res: Result) -> dict:
         "compile_time_s": res.compile_time_s,
         "cg_iterations_mean": res.cg_iterations_mean,
         "cg_iterations_max": res.cg_iterations_max,
+        "preconditioner": b.model.preconditioner,   # resolved ('auto' -> jacobi | two_level)
+        "coarse_size": b.model.coarse_size,
         "max_abs_pressure": res.max_abs_pressure,
         "neighbor_reallocations": res.reallocations,
         "particle_steps_per_s": res.steps * int(np.sum(np.asarray(res.state.active)))
