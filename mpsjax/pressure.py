@@ -183,13 +183,15 @@ def coarse_space(position, mask, h, size, degree):
     rank of their cell key; cells beyond ``size`` are left out of the coarse space (Jacobi
     alone there), so P stays piecewise constant on whole cells and A_c = P^T A P exact."""
     d = position.shape[1]
-    c = jnp.floor(position / h).astype(jnp.int64)
-    big = jnp.asarray(1 << 40, jnp.int64)
-    c = c - jnp.min(jnp.where(mask[:, None], c, big), axis=0)
+    # int64 keys where x64 is on, else int32 (a float32 run without x64: < 2^31 cells of >= r_e)
+    it = jax.dtypes.canonicalize_dtype(jnp.int64)
+    top = jnp.iinfo(it).max
+    c = jnp.floor(position / h).astype(it)
+    c = c - jnp.min(jnp.where(mask[:, None], c, top), axis=0)
     c = jnp.where(mask[:, None], c, 0)
     dims = jnp.max(c, axis=0) + 1
-    stride = jnp.concatenate([jnp.ones(1, jnp.int64), jnp.cumprod(dims[:-1])])
-    key = jnp.where(mask, jnp.sum(c * stride, axis=1), jnp.iinfo(jnp.int64).max)
+    stride = jnp.concatenate([jnp.ones(1, it), jnp.cumprod(dims[:-1])])
+    key = jnp.where(mask, jnp.sum(c * stride, axis=1), top)
     order = jnp.argsort(key)
     ks = key[order]
     first = jnp.concatenate([jnp.ones(1, bool), ks[1:] != ks[:-1]])
@@ -198,10 +200,10 @@ def coarse_space(position, mask, h, size, degree):
     ids = jnp.where(mask & (ids < size), ids, size)
     # the key and cell of each aggregate (sorted by key), then the aggregates next to it
     slot = jnp.where(first & (rank < size) & mask[order], rank, size)
-    ukey = jnp.full(size + 1, jnp.iinfo(jnp.int64).max, jnp.int64).at[slot].set(ks)[:size]
-    ucell = jnp.zeros((size + 1, d), jnp.int64).at[slot].set(c[order])[:size]
+    ukey = jnp.full(size + 1, top, it).at[slot].set(ks)[:size]
+    ucell = jnp.zeros((size + 1, d), it).at[slot].set(c[order])[:size]
     nc = ucell[:, None, :] + _offsets(d)[None]
-    inside = jnp.all((nc >= 0) & (nc < dims), axis=2) & (ukey[:, None] < jnp.iinfo(jnp.int64).max)
+    inside = jnp.all((nc >= 0) & (nc < dims), axis=2) & (ukey[:, None] < top)
     nkey = jnp.sum(nc * stride, axis=2)
     pos = jnp.minimum(jnp.searchsorted(ukey, nkey), size - 1).astype(jnp.int32)
     nbr = jnp.where(inside & (ukey[pos] == nkey), pos, size)

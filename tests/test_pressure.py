@@ -229,3 +229,25 @@ def test_two_level_on_periodic_axes_is_a_config_error():
         "particles.spacing=6.25e-5", "pressure.preconditioner=two_level"])
     with pytest.raises(ConfigError, match="pressure.preconditioner: two_level has no periodic"):
         mpsjax.build(cfg)
+
+
+TWO_LEVEL_F32 = r"""
+import jax, mpsjax
+cfg = mpsjax.load_config("configs/swirl3d.yaml", ["precision=float32", "particles.spacing=0.1",
+                         "pressure.preconditioner=two_level", "time.t_end=0.004"])
+r = mpsjax.simulate(cfg)
+print(jax.config.jax_enable_x64, r.status, r.steps)
+"""
+
+
+def test_two_level_runs_in_float32_without_x64(compile_cache):
+    """A float32 run leaves x64 off (a GPU user's process): the coarse cell keys are then int32
+    (they were int64 constants, an OverflowError at build)."""
+    import os
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, "-c", TWO_LEVEL_F32], capture_output=True, text=True,
+                         cwd=Path(__file__).resolve().parents[1], timeout=600,
+                         env=dict(os.environ, **compile_cache))
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split()[-3:] == ["False", "completed", "2"], out.stdout
