@@ -18,8 +18,9 @@ component, the normal face velocity extrapolated before the projection and corre
 box needs an outflow side to let the inflow out).
 The explicit terms (jax-cfd) see outflow faces through GHOST zero-gradient ghost cells (the box
 is extended by GHOST cells beyond each outflow face, the ghosts are edge copies, the result is
-cropped), inflow faces through GHOST ghost cells holding the inflow velocity; the projection is ours (``project``): jax-cfd's 1-D Laplacians per side (Neumann at
-walls, Dirichlet at outflows) diagonalised by ``fast_diagonalization.pseudoinverse``.
+cropped), inflow faces through GHOST ghost cells holding the inflow velocity; the projection
+is ours (``project``): jax-cfd's 1-D Laplacians per side (Neumann at walls and inflows,
+Dirichlet at outflows) diagonalised by ``fast_diagonalization.pseudoinverse``.
 Wall-bounded boxes need van Leer convection (``advect_van_leer``): jax-cfd's default
 ``advect_van_leer_using_limiters`` raises NotImplementedError there.
 
