@@ -16,21 +16,29 @@ import numpy as np
 
 from . import lazy
 
-integrate = lazy.module("scipy.integrate")   # only the drop's exact solution needs it
-
-
-def elliptical_drop(t, radius=1.0, strain_rate=100.0):
+def elliptical_drop(t, radius=1.0, strain_rate=100.0, steps_per_unit=1000):
     """Semi-axes (a, b) of Monaghan's (1994) elliptical drop at time t: a' = A a, b' = -A b,
-    A' = A^2 (b^2 - a^2)/(a^2 + b^2), a(0) = b(0) = R (DOP853, relative tolerance 1e-12)."""
-    def f(_, y):
-        a, b, A = y
-        return [A * a, -A * b, A * A * (b * b - a * a) / (a * a + b * b)]
+    A' = A^2 (b^2 - a^2)/(a^2 + b^2), a(0) = b(0) = R, by classical RK4 on Python floats
+    (no scipy import in a build), ``steps_per_unit`` steps per unit of |A0 t|: the error falls
+    as h^4, 2e-14 relative at the shipped A0 t = 0.76 (tests/test_metrics.py)."""
+    def f(a, b, A):
+        return A * a, -A * b, A * A * (b * b - a * a) / (a * a + b * b)
+
+    def shift(y, k, c):
+        return tuple(yi + c * ki for yi, ki in zip(y, k))
 
     if t == 0:
         return float(radius), float(radius)
-    sol = integrate.solve_ivp(f, (0.0, float(t)), [radius, radius, strain_rate], method="DOP853",
-                    rtol=1e-12, atol=1e-12 * radius)
-    return float(sol.y[0, -1]), float(sol.y[1, -1])
+    n = max(64, math.ceil(steps_per_unit * abs(strain_rate * t)))
+    h, y = float(t) / n, (float(radius), float(radius), float(strain_rate))
+    for _ in range(n):
+        k1 = f(*y)
+        k2 = f(*shift(y, k1, h / 2))
+        k3 = f(*shift(y, k2, h / 2))
+        k4 = f(*shift(y, k3, h))
+        y = tuple(yi + h / 6 * (p + 2 * q + 2 * r + s)
+                  for yi, p, q, r, s in zip(y, k1, k2, k3, k4))
+    return float(y[0]), float(y[1])
 
 
 def bessel_i(nu, x, terms=40):

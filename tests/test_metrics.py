@@ -87,6 +87,17 @@ def test_exact_solution_errors():
     assert a == pytest.approx(1.9445, abs=1e-4)             # README: exact a(0.0076 s)
     ea, eb = metrics.elliptical_drop_error(0.0076, 1.02 * a, b)
     assert ea == pytest.approx(0.02, rel=1e-6) and eb < 1e-12
+
+
+def test_elliptical_drop_solution_conserves_area_and_converges_as_h4():
+    """Monaghan's ODE keeps a b = R^2 (incompressible); the RK4 error falls 16x per halving."""
+    for t, R, A in [(0.0076, 1.0, 100.0), (0.02, 0.5, -40.0)]:
+        a, b = elliptical_drop(t, R, A)
+        assert a * b == pytest.approx(R * R, rel=1e-13)
+        ref = elliptical_drop(t, R, A, steps_per_unit=16000)
+        e1, e2 = (abs(elliptical_drop(t, R, A, steps_per_unit=n)[0] / ref[0] - 1) for n in (200, 400))
+        assert 12 < e1 / e2 < 20 and e1 > 1e-12
+        assert abs(a / ref[0] - 1) < 1e-13
     g = np.linspace(-0.45, 0.45, 10)
     x = np.stack(np.meshgrid(g, g, indexing="ij"), -1).reshape(-1, 2)
     pe = swirl_initial_pressure(x[:, 0], x[:, 1], 1.0, 10.0, 1000.0)
