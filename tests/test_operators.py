@@ -1,3 +1,4 @@
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -9,7 +10,13 @@ from mpsjax import kernels, neighbors, operators as op
 def _pairs(x, re):
     act = np.ones(len(x), bool)
     nb = neighbors.allocate(x, act, re, 0.0)
-    return op.pairs(jnp.asarray(x), nb.idx, jnp.asarray(act), 100.0)
+    return _jit(op.pairs, jnp.asarray(x), nb.idx, jnp.asarray(act), 100.0)
+
+
+def _jit(f, *args):
+    """``f(*args)`` as one jitted program (evaluated op by op, a test compiled ~50 one-op
+    programs); kernels, radii and names stay Python constants of the closure ``f``."""
+    return jax.jit(f)(*args)
 
 
 def _interior(x, width):
@@ -26,12 +33,12 @@ def test_gc_gradient_exact_for_linear_fields_on_disordered_particles(d, kname, r
     a = np.array([0.7, -1.3, 2.1][:d])
     phi = jnp.asarray(x @ a + 5.0)
     lc = op.lattice_constants(k, re, l0, d)
-    C = op.correction_matrix(p, k, re, p.valid, det_min=0.0)
-    g = np.asarray(op.gradient(phi, p, k, re, lc.n0, p.valid, "self", C))
+    C = _jit(lambda p: op.correction_matrix(p, k, re, p.valid, det_min=0.0), p)
+    g = np.asarray(_jit(lambda phi, p, C: op.gradient(phi, p, k, re, lc.n0, p.valid, "self", C), phi, p, C))
     # exact everywhere the moment matrix is invertible, including boundary particles
     np.testing.assert_allclose(g, np.broadcast_to(a, g.shape), rtol=1e-9, atol=1e-9)
     # the uncorrected gradient (eq. 4) is not exact on the same particles
-    g4 = np.asarray(op.gradient(phi, p, k, re, lc.n0, p.valid, "self", None))
+    g4 = np.asarray(_jit(lambda phi, p: op.gradient(phi, p, k, re, lc.n0, p.valid, "self", None), phi, p))
     inner = _interior(x, re + 0.5)
     assert np.max(np.abs(g4[inner] - a)) > 1e-2
 
@@ -56,10 +63,10 @@ def test_laplacian_of_quadratic_on_lattice(d, kname, form, rng):
     k = kernels.KERNELS[kname]
     lc = op.lattice_constants(k, re, l0, d)
     p = _pairs(x, re)
-    a = op.laplacian_coefficients(form, p, k, re, lc, p.valid)
+    a = _jit(lambda p: op.laplacian_coefficients(form, p, k, re, lc, p.valid), p)
     c = np.array([1.0, 2.0, 0.5][:d])
     phi = jnp.asarray((x**2) @ c + x @ np.arange(1.0, d + 1))   # lap = 2 sum(c)
-    lap = np.asarray(op.laplacian(phi, a, p))
+    lap = np.asarray(_jit(op.laplacian, phi, a, p))
     inner = _interior(x, re + 1e-9)
     exact = 2 * c.sum()
     # on the regular lattice the lattice-normalised models are exact up to rounding for
@@ -67,7 +74,7 @@ def test_laplacian_of_quadratic_on_lattice(d, kname, form, rng):
     err = np.max(np.abs(lap[inner] - exact)) / exact
     assert err < 0.35, err
     iso = jnp.asarray(np.sum(x**2, 1))
-    lap_iso = np.asarray(op.laplacian(iso, a, p))[inner]
+    lap_iso = np.asarray(_jit(op.laplacian, iso, a, p))[inner]
     np.testing.assert_allclose(lap_iso, 2 * d, rtol=1e-9)
 
 
@@ -92,9 +99,10 @@ def test_dn_dt_rotation_zero_and_expansion_exact(d):
     lc = op.lattice_constants(k, re, l0, d)
     u = np.zeros_like(x)
     u[:, 0], u[:, 1] = x[:, 1], -x[:, 0]
-    np.testing.assert_allclose(np.asarray(op.dn_dt(jnp.asarray(u), p, k, re)), 0, atol=1e-12)
+    dn_dt = jax.jit(lambda u, p: op.dn_dt(u, p, k, re))
+    np.testing.assert_allclose(np.asarray(dn_dt(jnp.asarray(u), p)), 0, atol=1e-12)
     eps = 0.3
-    r = np.asarray(op.dn_dt(jnp.asarray(eps * x), p, k, re)) / lc.n0_div
+    r = np.asarray(dn_dt(jnp.asarray(eps * x), p)) / lc.n0_div
     inner = _interior(x, re + 1e-9)
     np.testing.assert_allclose(r[inner], -d * eps, rtol=1e-10)   # Dn/Dt = -n div u
 
@@ -106,12 +114,13 @@ def test_gm_gradient_uses_minimum_pressure():
     k = kernels.BSPLINE
     lc = op.lattice_constants(k, re, l0, d)
     const = jnp.full(len(x), 3.0)
-    assert np.allclose(np.asarray(op.gradient(const, p, k, re, lc.n0, p.valid, "min")), 0)
+    gm_of = jax.jit(lambda phi, p: op.gradient(phi, p, k, re, lc.n0, p.valid, "min"))
+    assert np.allclose(np.asarray(gm_of(const, p)), 0)
     # a local pressure dip at c: at its neighbour, p_min is the dip (eq. 8), so every term
     # (p_j - p_min) >= 0 -- compare with the sum written out
     c = int(np.argmin(np.sum(x**2, 1)))
     phi = np.zeros(len(x)); phi[c] = -1.0
-    gm = np.asarray(op.gradient(jnp.asarray(phi), p, k, re, lc.n0, p.valid, "min"))
+    gm = np.asarray(gm_of(jnp.asarray(phi), p))
     i = int(np.argsort(np.sum((x - x[c]) ** 2, 1))[1])
     r = x - x[i]
     dist = np.linalg.norm(r, axis=1)
