@@ -117,6 +117,8 @@ def build(cfg: dict) -> Built:
         surface_asymmetry=pr["asymmetry_threshold"], density_relaxation=pr["density_relaxation"],
         switch_width=pr["switch_width"], ac_switch_width=cfg["anticlustering"]["switch_width"],
         shifting_max=cfg["shifting"]["max_shift"], period=tuple(data.period),
+        collision_ratio=cfg["collision"]["distance_ratio"],
+        collision_restitution=cfg["collision"]["restitution"],
         curvature=cfg["surface_tension"]["curvature"])
     gravity = scene.setting(cfg, "gravity")
     cs = cfg["anticlustering"]["sound_speed"]

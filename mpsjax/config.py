@@ -77,6 +77,10 @@ DEFAULTS = {
         "coefficient": 3.0,          # A of D = A l0 |u| dt (docs/method_notes.md)
         "max_shift": 0.2,            # |dr| < max_shift l0 per step (smooth limit)
     },
+    "collision": {                   # effect 'collision' (effects.collision, Lee et al. 2011)
+        "distance_ratio": 0.5,       # pairs closer than this many l0 collide ...
+        "restitution": 0.2,          # ... with this coefficient of restitution
+    },
     "neighbors": {"backend": "hash", "skin": 0.5, "capacity_factor": 1.5},  # skin in l0
     "divergence": {
         "pressure_factor": 100.0,    # |p| > factor * scene pressure scale
@@ -582,7 +586,8 @@ def _resources(cfg, scene) -> None:
 
 
 def _surface_section(cfg) -> None:
-    """pressure.surface_* and shifting: (mpsjax/surface.py, mpsjax/shifting.py)."""
+    """pressure.surface_*, shifting: and collision: (mpsjax/surface.py, mpsjax/shifting.py,
+    effects.collision)."""
     pr = cfg["pressure"]
     if pr["surface_detection"] not in DETECTIONS:
         raise ConfigError(f"pressure.surface_detection: unknown criterion {pr['surface_detection']!r}"
@@ -597,11 +602,14 @@ def _surface_section(cfg) -> None:
     _num(cfg, "pressure.asymmetry_threshold", 0, 1, lo_open=True, hi_open=True)
     _num(cfg, "shifting.coefficient", 0, 100)
     _num(cfg, "shifting.max_shift", 0, 1, lo_open=True)
-    if cfg["effects"] is not None and "shifting" not in cfg["effects"]:
-        for k, v in cfg["shifting"].items():
-            if v != DEFAULTS["shifting"][k]:
-                raise ConfigError(f"shifting.{k}: is set but 'shifting' is not in effects "
-                                  "(it would be ignored)")
+    _num(cfg, "collision.distance_ratio", 0, 1, lo_open=True)
+    _num(cfg, "collision.restitution", 0, 1)
+    for effect in ("shifting", "collision"):
+        if cfg["effects"] is not None and effect not in cfg["effects"]:
+            for k, v in cfg[effect].items():
+                if v != DEFAULTS[effect][k]:
+                    raise ConfigError(f"{effect}.{k}: is set but '{effect}' is not in effects "
+                                      "(it would be ignored)")
 
 
 def _inflow_section(cfg, scene) -> None:

@@ -10,6 +10,7 @@ import jax.numpy as jnp
 
 from . import operators as op
 from . import shifting
+from .state import FLUID
 from .surface import smoothstep
 
 
@@ -59,8 +60,34 @@ def anticlustering(model, params, state, pairs, dt):
     if model.ac_switch_width > 0:   # the 0.99 l0 switch blended (docs/method_notes.md)
         g = g * ac_blend(model, pairs)
     phi = jnp.where(on, -0.5 * jnp.expm1(-2.0 * jnp.where(on, g, 0.0) * dt), 0.0)
-    dv = jnp.sum((phi * vn)[..., None] * e, axis=1)
-    return dv / dt
+    return normal_exchange(phi, vn, e) / dt
+
+
+def normal_exchange(phi, vn, e):
+    """sum_j phi_ij v_n,ij e_ij: the velocity change of i when each pair's normal relative
+    velocity v_n is reduced by phi v_n on either side (equal and opposite: momentum conserved)."""
+    return jnp.sum((phi * vn)[..., None] * e, axis=1)
+
+
+def collision(model, params, state, pairs, surface, correction, dt):
+    """Collision model of Koshizuka, Nobe & Oka (1998, Int. J. Numer. Meth. Fluids 26, 751) as in
+    Lee et al. (2011, Comput. Methods Appl. Mech. Engrg. 200, 1113, sec. 2.5), a position
+    correction after the step: a pair closer than distance_ratio * l0 at r^{n+1} and approaching
+    (v_n < 0) collides inelastically with restitution e, v_n -> -e v_n:
+      du_i = (1 + e) m_j/(m_i + m_j) v_n e_ij,  m_j/(m_i + m_j) = 1/2 (fluid), 1 (wall, fixed),
+      dr_i = dt du_i.
+    Stops a pair from closing further whatever pushed it (the projection included: eqs. 17-18 act
+    before it); docs/method_notes.md."""
+    fluid = state.active & (state.kind == FLUID)
+    x, u, n = state.position, state.velocity, state.position.shape[0]
+    at = op.pairs(x, jnp.where(pairs.valid, pairs.j, n), state.active, model.far, model.period)
+    e = at.rij / at.r[..., None]
+    vn = jnp.sum((op.gather(u, at) - u[:, None, :]) * e, axis=-1)
+    on = at.valid & (vn < 0) & (at.r < model.collision_ratio * model.spacing)
+    share = jnp.where(state.kind[at.j] == FLUID, 0.5, 1.0)
+    phi = jnp.where(on, (1.0 + model.collision_restitution) * share, 0.0)
+    du = jnp.where(fluid[:, None], normal_exchange(phi, vn, e), 0.0)
+    return x + dt * du, u + du
 
 
 EFFECTS = {
@@ -72,6 +99,7 @@ EFFECTS = {
 # indicator, GC matrix or None, dt) -> (position, velocity)
 CORRECTIONS = {
     "shifting": shifting.shift,
+    "collision": collision,
 }
 # Effects that change the geometry of the scene rather than add a force; declared by scenes,
 # realised by their builders (wall/dummy particles) -- listed so configs can name them.

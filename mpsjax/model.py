@@ -47,6 +47,8 @@ class Model:
     switch_width: float = 0.0       # GC det and ECS gamma switches blended (relative width)
     ac_switch_width: float = 0.0    # eq. 18's distance switch blended over this many l0
     shifting_max: float = 0.2       # |dr| < shifting_max l0 (effect 'shifting')
+    collision_ratio: float = 0.5    # effect 'collision': pairs closer than this many l0
+    collision_restitution: float = 0.2   # ... collide with this coefficient of restitution
     period: tuple = ()              # per axis a periodic box length or 0; () none (neighbors)
     curvature: str = "colour_fit"   # surface_tension.CURVATURES (effect 'surface_tension')
 
