@@ -31,11 +31,11 @@ from jax.ad_checkpoint import checkpoint_name
 from . import neighbors
 from .model import Model, control, with_controls
 from .rows import Row, merge
-from .state import FLUID, State
+from .state import B_INTERNAL, FLUID, State
 from .step import StepInfo, make_step
 
 RUNNING, DONE, REDO_OVERFLOW, REDO_SKIN = 0, 1, 2, 3
-NONFINITE, CG_FAIL, P_BLOWUP, U_BLOWUP, DT_MIN, N_RANGE = 10, 11, 12, 13, 14, 15
+NONFINITE, CG_FAIL, P_BLOWUP, U_BLOWUP, DT_MIN, N_RANGE, APART = 10, 11, 12, 13, 14, 15, 16
 GAS_SUBSTEPS, OUTSIDE, INFLOW = 20, 21, 22
 REASONS = {
     NONFINITE: "non-finite position, velocity or pressure",
@@ -44,6 +44,7 @@ REASONS = {
     U_BLOWUP: "velocity blow-up: |u| above divergence.velocity_factor x the scene's velocity scale",
     DT_MIN: "velocity blow-up: the Courant time step fell below time.dt_min",
     N_RANGE: "number density out of range: n*/n0 above divergence.n_ratio_max",
+    APART: "fluid came apart: no fluid particle is interior (every one flagged free surface)",
     GAS_SUBSTEPS: "the gas needed more sub-steps than gas.max_substeps",
     OUTSIDE: "liquid left the gas box",
     INFLOW: "inflow: a layer was missed (u dt > l0) or the preallocated slots ran out",
@@ -196,8 +197,12 @@ def _detect(model, params, limits, seen: State, info, dt_limit, system_code, n0)
     pmax = jnp.max(jnp.abs(jnp.where(seen.active, seen.pressure, 0.0)))
     umax = fluid_speed(seen)
     nmax = jnp.max(jnp.where(fluid, seen.number_density, 0.0)) / n0
+    # a fluid with no interior particle left has no pressure field (p is the surface condition
+    # everywhere): a flow that has come apart, not a result (docs/method_notes.md)
+    apart = jnp.any(fluid) & ~jnp.any(fluid & (seen.flag == B_INTERNAL))
     code = jnp.asarray(RUNNING, jnp.int32)
-    for cond, k in ((nmax > limits.n_ratio_max, N_RANGE), (dt_limit < control(params, model, "dt_min"), DT_MIN),
+    for cond, k in ((apart, APART), (nmax > limits.n_ratio_max, N_RANGE),
+                    (dt_limit < control(params, model, "dt_min"), DT_MIN),
                     (umax > limits.velocity_max, U_BLOWUP), (pmax > limits.pressure_max, P_BLOWUP),
                     (system_code != RUNNING, system_code), (~info.solve.converged, CG_FAIL),
                     (~finite, NONFINITE)):

@@ -83,3 +83,15 @@ def test_jet_detector_reports_n_ratio_and_non_finite_values_as_diverged():
     res = mpsjax.simulate(b)
     assert res.status == "diverged" and res.reason == driver.REASONS[driver.NONFINITE]
     assert res.steps == 1
+
+
+def test_detector_reports_a_fluid_that_came_apart_as_diverged():
+    """Every fluid particle flagged free surface (no NaN, p = 0 everywhere: the disintegrated
+    swirl3d cube of docs/method_notes.md) ends the run as diverged, at the first such step (the
+    intact patch, interior particles flagged -1, runs on: every completed run of the suite)."""
+    b = _swirl()
+    short = dataclasses.replace(b, limits=dataclasses.replace(b.limits, t_end=2e-3))
+    apart = dataclasses.replace(short, state=b.state.replace(position=3.0 * b.state.position))
+    res = mpsjax.simulate(apart)
+    assert res.status == "diverged" and res.reason == driver.REASONS[driver.APART]
+    assert res.steps == 1 and np.all(np.asarray(res.state.pressure) == 0)
