@@ -1,10 +1,12 @@
+import dataclasses
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from conftest import lattice
 from mpsjax import kernels, neighbors, operators as op
-from mpsjax.effects import anticlustering
+from mpsjax.effects import anticlustering, collision
 from mpsjax.model import Model, make_params
 from mpsjax.scheme import Scheme
 from mpsjax.state import make_state
@@ -60,3 +62,28 @@ def test_only_approaching_close_pairs_interact(rng):
     st = st.replace(velocity=jnp.asarray([[1.0, 0.0], [-1.0, 0.0]]))
     a = np.asarray(anticlustering(m, params, st, pp, 1e-3))
     assert a[0, 0] < 0 < a[1, 0] and a[0, 1] == 0
+
+
+def test_collision_reverses_close_approaches_with_restitution_and_conserves_momentum(rng):
+    """effects.collision (Lee et al. 2011): an approaching fluid pair at 0.3 l0 leaves with
+    v_n -> -e v_n (equal and opposite), a fluid particle approaching a wall at 0.3 l0 bounces
+    with -e v_n and keeps its tangential velocity; a separating pair, an approaching pair at
+    0.6 l0 and the wall are untouched; positions move by dt du."""
+    m, _, _ = _setup(rng, 2, "BK", jitter=0.0)
+    m = dataclasses.replace(m, collision_ratio=0.5, collision_restitution=0.2)
+    x = np.array([[0.0, 0.0], [0.3, 0.0], [3.0, 0.0], [3.3, 0.0], [0.0, 5.0], [0.6, 5.0]])
+    u = np.array([[1.0, 0.0], [-1.0, 0.0], [1.0, 0.5], [0.0, 0.0], [1.0, 0.0], [-1.0, 0.0]])
+    kind = np.array([0, 0, 0, 1, 0, 0])
+    st = make_state(x, u, kind, jnp.float64)
+    nb = neighbors.allocate(x, np.ones(len(x), bool), 2.1, 0.0)
+    pp = op.pairs(st.position, nb.idx, st.active, 100.0)
+    dt = 1e-2
+    xn, un = (np.asarray(v) for v in collision(m, {}, st, pp, None, None, dt))
+    want = u.copy()
+    want[0, 0], want[1, 0] = -0.2, 0.2          # v_n = -2 -> +0.4, shared equally
+    want[2, 0] = -0.2                           # against the fixed wall: the whole change
+    np.testing.assert_allclose(un, want, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(xn, x + dt * (want - u), rtol=0, atol=1e-14)
+    assert np.abs((un - u)[[0, 1, 4, 5]].sum(0)).max() < 1e-14   # fluid pairs: momentum kept
+    st = st.replace(velocity=jnp.asarray(-u))     # every pair separating: nothing happens
+    assert np.array_equal(np.asarray(collision(m, {}, st, pp, None, None, dt)[1]), -u)
