@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 import mpsjax
+from mpsjax import neighbors
 from mpsjax.references import elliptical_drop
 
 heavy = pytest.mark.heavy
@@ -68,25 +69,31 @@ def test_elliptical_drop_semi_axes_and_flags():
 
 @heavy
 def test_swirl3d_case4_completes():
-    """Case 4 in 3D (9261 particles) past its float64 burst near 0.18 s to 0.25 s; the paper's
-    whole run to 0.5 s is scripts/reproduce_paper.py's (docs/paper_reproduction.md)."""
-    b, r = run("swirl3d", "scheme=MPS-HS-HL-ECS-GC-BK-AC", "time.t_end=0.25")
+    """The paper's Case 4 in 3D (9261 particles, without the shipped collision model) past its
+    float64 burst near 0.18 s to 0.25 s; the paper's whole run to 0.5 s is
+    scripts/reproduce_paper.py's (docs/paper_reproduction.md)."""
+    b, r = run("swirl3d", "scheme=MPS-HS-HL-ECS-GC-BK-AC", "effects=[]", "time.t_end=0.25")
     assert b.state.n == 9261
     assert r.status == "completed", r.reason
     assert float(r.state.time) == pytest.approx(0.25)
 
 
 @heavy
-def test_swirl3d_case4_float32_at_courant_0_1_completes():
-    """float32 (GPU users): Case 4 at Courant 0.2 blows up at 0.18 s, where float64 only shows
-    a burst (max speed 13 m/s; docs/paper_reproduction.md); at Courant 0.1 it runs to 0.5 s,
-    every solve reaching the float32 default tolerance (1e-5 true residual).  Checked past the
-    blow-up time, to 0.25 s (the whole run to 0.5 s: docs/paper_reproduction.md)."""
-    b, r = run("swirl3d", "precision=float32", "time.courant=0.1", "time.t_end=0.25")
+def test_swirl3d_case4_float32_at_courant_0_2_completes():
+    """float32 (GPU users), configs/swirl3d.yaml as shipped (Courant 0.2, the collision model):
+    past the paper settings' blow-up at 0.183 s (a pair on the rotation axis closing to
+    0.09 l0), to 0.25 s, every solve reaching the float32 default tolerance (1e-5 true
+    residual), no pair of fluid particles closer than 0.3 l0 at the end.  The whole run to 0.5 s
+    completes too (docs/method_notes.md, "Close pairs on the swirl3d axis")."""
+    b, r = run("swirl3d", "precision=float32", "time.t_end=0.25")
+    assert b.model.courant == 0.2 and "collision" in b.model.effects
     assert r.status == "completed", r.reason
     assert r.state.position.dtype == np.float32
     assert float(np.max(r.rows["cg_residual"])) <= 1e-5
-    assert float(np.max(r.rows["u_max"])) < 3 * 7.071     # corner speed omega L / sqrt(2)
+    assert float(np.max(r.rows["u_max"])) < 1.5 * 7.071     # corner speed omega L / sqrt(2)
+    x = np.asarray(r.state.position, np.float64)
+    nb = neighbors.allocate(x, np.ones(len(x), bool), 0.3 * b.model.spacing, 0.0)
+    assert np.all(np.asarray(nb.idx) == len(x))     # no neighbour within 0.3 l0
 
 
 # bounds: |p| below 5x the scene's pressure scale (extrude: rho U L / dt_max = 2e4 Pa;
