@@ -488,6 +488,11 @@ def _validate_rest(cfg: dict) -> None:
     if cfg["fluid"]["surface_tension"] > 0 and "surface_tension" not in effects:
         raise ConfigError("fluid.surface_tension: is > 0 but 'surface_tension' is not in effects "
                           "(it would be ignored)")
+    for effect in ("shifting", "collision"):   # their sections, against the resolved list
+        for k, v in cfg[effect].items():
+            if effect not in effects and v != DEFAULTS[effect][k]:
+                raise ConfigError(f"{effect}.{k}: is set but '{effect}' is not in effects "
+                                  "(it would be ignored)")
     curv = cfg["surface_tension"]["curvature"]
     if curv != DEFAULTS["surface_tension"]["curvature"] and "surface_tension" not in effects:
         raise ConfigError(f"surface_tension.curvature: is {curv!r} but 'surface_tension' is not in "
@@ -604,12 +609,6 @@ def _surface_section(cfg) -> None:
     _num(cfg, "shifting.max_shift", 0, 1, lo_open=True)
     _num(cfg, "collision.distance_ratio", 0, 1, lo_open=True)
     _num(cfg, "collision.restitution", 0, 1)
-    for effect in ("shifting", "collision"):
-        if cfg["effects"] is not None and effect not in cfg["effects"]:
-            for k, v in cfg[effect].items():
-                if v != DEFAULTS[effect][k]:
-                    raise ConfigError(f"{effect}.{k}: is set but '{effect}' is not in effects "
-                                      "(it would be ignored)")
 
 
 def _inflow_section(cfg, scene) -> None:

@@ -203,6 +203,10 @@ CASES = [  # kind 2: silently wrong
     (["check", "configs/swirl2d.yaml", "--set", "pressure.surface_detection=[a]"], 2,
      "pressure.surface_detection"),
     (["check", "configs/swirl2d.yaml", "--set", "time.chunk=1e400"], 2, "time.chunk"),
+    (["check", "configs/swirl2d.yaml", "--set", "collision.restitution=0.5"], 2,
+     "collision.restitution: is set but 'collision' is not in effects"),
+    (["check", "configs/swirl3d.yaml", "--set", "collision.distance_ratio=0"], 2,
+     "collision.distance_ratio"),
     # kind 4: resources
     (["check", "configs/swirl3d.yaml", "--set", "particles.spacing=0.006"], 2, "particles.spacing"),
     (["check", "configs/swirl3d.yaml", "--set", "particles.spacing=0.02", "--set",
