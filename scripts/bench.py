@@ -14,7 +14,7 @@ peak RSS, and the memory slope per particle between consecutive sizes (issue 15)
 largest / smallest size.
 
 --paper runs every case a second time, alternated, with the paper's free surface and switches
-(mpsjax.surface.PAPER_SETTINGS, no 'shifting') and adds the ms/step ratio of the two.
+(mpsjax.surface.PAPER_SETTINGS, no 'shifting' or 'collision') and adds the ms/step ratio of the two.
 """
 import argparse
 import json
@@ -45,7 +45,7 @@ from mpsjax.surface import PAPER_SETTINGS
 ov = sys.argv[3:] + (list(PAPER_SETTINGS) if paper else [])
 cfg = mpsjax.load_config(f"configs/{sys.argv[1]}.yaml", overrides=ov)
 if paper and cfg["effects"]:
-    cfg["effects"] = [e for e in cfg["effects"] if e != "shifting"]
+    cfg["effects"] = [e for e in cfg["effects"] if e not in ("shifting", "collision")]
 b = mpsjax.build(cfg)
 r = mpsjax.simulate(b)
 s = summary(b, r)
