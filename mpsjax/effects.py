@@ -74,7 +74,7 @@ def collision(model, params, state, pairs, surface, correction, dt):
     Lee et al. (2011, Comput. Methods Appl. Mech. Engrg. 200, 1113, sec. 2.5), a position
     correction after the step: a pair closer than distance_ratio * l0 at r^{n+1} and approaching
     (v_n < 0) collides inelastically with restitution e, v_n -> -e v_n:
-      du_i = (1 + e) m_j/(m_i + m_j) v_n e_ij,  m_j/(m_i + m_j) = 1/2 (fluid), 1 (wall, fixed),
+      du_i = (1 + e) m_j/(m_i + m_j) v_n e_ij,  m_j/(m_i + m_j) = 1/2 (fluid), 1 (wall, dummy: fixed),
       dr_i = dt du_i.
     Stops a pair from closing further whatever pushed it (the projection included: eqs. 17-18 act
     before it); docs/method_notes.md."""
