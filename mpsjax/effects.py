@@ -71,10 +71,11 @@ def normal_exchange(phi, vn, e):
 
 def collision(model, params, state, pairs, surface, correction, dt):
     """Collision model of Koshizuka, Nobe & Oka (1998, Int. J. Numer. Meth. Fluids 26, 751) as in
-    Lee et al. (2011, Comput. Methods Appl. Mech. Engrg. 200, 1113, sec. 2.5), a position
+    Lee et al. (2011, Comput. Methods Appl. Mech. Engrg. 200, 1113), a position
     correction after the step: a pair closer than distance_ratio * l0 at r^{n+1} and approaching
     (v_n < 0) collides inelastically with restitution e, v_n -> -e v_n:
-      du_i = (1 + e) m_j/(m_i + m_j) v_n e_ij,  m_j/(m_i + m_j) = 1/2 (fluid), 1 (wall, dummy: fixed),
+      du_i = (1 + e) m_j/(m_i + m_j) v_n e_ij,
+      m_j/(m_i + m_j) = 1/2 (fluid j), 1 (wall or dummy j: fixed),
       dr_i = dt du_i.
     Stops a pair from closing further whatever pushed it (the projection included: eqs. 17-18 act
     before it); docs/method_notes.md."""
