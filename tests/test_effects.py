@@ -34,6 +34,9 @@ def test_absent_effects_are_not_traced():
     # ... and absent when not asked for; gravity adds its own (small) term
     assert _count(grav) > _count(base)
     assert _count(ac) > _count(grav)
+    # the collision correction (effects.collision) adds its own pair pass only when listed
+    coll, _, bc = _jaxpr(["scheme=MPS-HS-HL-ECS-GC-BK", "effects=[collision]"])
+    assert bc.model.effects == ("collision",) and _count(coll) > _count(base)
 
 
 def test_cost_analysis_drops_with_fewer_effects():
