@@ -102,6 +102,14 @@ CORRECTIONS = {
     "shifting": shifting.shift,
     "collision": collision,
 }
+
+
+def paper_effects(effects):
+    """``effects`` (a list, or None: the scene's) less the position corrections, which the
+    paper's methods do not have (scripts comparing against the paper's Table 1 cases)."""
+    return None if effects is None else [e for e in effects if e not in CORRECTIONS]
+
+
 # Effects that change the geometry of the scene rather than add a force; declared by scenes,
 # realised by their builders (wall/dummy particles) -- listed so configs can name them.
 STRUCTURAL = ("walls", "gas", "inflow")   # gas, inflow: the coupled driver (coupling.py)

@@ -43,8 +43,10 @@ def finest_reference(scene, t_end=0.0):
 def run_one(scene, case, spacing, t_end):
     import mpsjax
     from mpsjax import metrics
+    from mpsjax.effects import paper_effects
     cfg = mpsjax.load_config(os.path.join(ROOT, "configs", f"{scene}.yaml"),
                              [f"particles.spacing={spacing}", f"scheme={case}", f"time.t_end={t_end}"])
+    cfg["effects"] = paper_effects(cfg["effects"])   # Table 1 alone (swirl3d.yaml ships 'collision')
     t0 = time.time()
     res = mpsjax.simulate(cfg)
     rec = {"scene": scene, "case": case, "scheme": NAMES[case], "spacing": spacing, "t_end": t_end,

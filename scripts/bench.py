@@ -41,11 +41,12 @@ sys.path.insert(0, ".")
 import mpsjax
 from mpsjax.api import summary
 paper = sys.argv[2] == "paper"
+from mpsjax.effects import paper_effects
 from mpsjax.surface import PAPER_SETTINGS
 ov = sys.argv[3:] + (list(PAPER_SETTINGS) if paper else [])
 cfg = mpsjax.load_config(f"configs/{sys.argv[1]}.yaml", overrides=ov)
-if paper and cfg["effects"]:
-    cfg["effects"] = [e for e in cfg["effects"] if e not in ("shifting", "collision")]
+if paper:
+    cfg["effects"] = paper_effects(cfg["effects"])
 b = mpsjax.build(cfg)
 r = mpsjax.simulate(b)
 s = summary(b, r)

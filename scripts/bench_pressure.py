@@ -54,7 +54,8 @@ def main():
     from mpsjax.api import system_of
     from mpsjax.state import DUMMY
     cfg = mpsjax.load_config("configs/swirl3d.yaml", overrides=[
-        "scheme=MPS-HS-HL-ECS-GC-BK-AC", "precision=float64", f"particles.spacing={args.spacing}",
+        "scheme=MPS-HS-HL-ECS-GC-BK-AC", "effects=[]", "precision=float64",
+        f"particles.spacing={args.spacing}",
         f"time.t_end={args.t}", *args.set])
     b = mpsjax.build(cfg)
     res = mpsjax.simulate(b)

@@ -27,8 +27,6 @@ FIGS = os.path.join(ROOT, "docs", "figures")
 NAMES = {"case1": "MPS-HS-HL-ECS-GC-OK", "case2": "MPS-HS-HL-ECS-GC-BK", "case3": "MPS-IL-GM-BK",
          "case4": "MPS-HS-HL-ECS-GC-BK-AC", "case5": "MPS-HS-HL-ECS-GC-OK-AC"}
 EXACT_P0 = {"swirl2d": -0.14734, "swirl3d": -0.11243}   # p_centre(0) / (rho omega^2 L^2), method notes
-# the paper's methods alone: configs/swirl3d.yaml also ships the collision model
-PAPER_EFFECTS = {"swirl3d": ["effects=[]"]}
 SNAP_DT = {"swirl2d": 0.1, "swirl3d": 0.05, "hydrostatic2d": 0.25, "extrude3d": 0.25}
 SNAP_FIELDS = ("position", "pressure", "velocity", "flag", "kind", "number_density")
 
@@ -43,9 +41,10 @@ def run_cached(scene, case, spacing, t_end, log):
     npz, js = os.path.join(CACHE, key + ".npz"), os.path.join(CACHE, key + ".json")
     if not (os.path.exists(npz) and os.path.exists(js)):
         import mpsjax
+        from mpsjax.effects import paper_effects
         cfg = mpsjax.load_config(os.path.join(ROOT, "configs", f"{scene}.yaml"),
-                                 [f"scheme={case}", f"particles.spacing={spacing}", f"time.t_end={t_end}"]
-                                 + PAPER_EFFECTS.get(scene, []))
+                                 [f"scheme={case}", f"particles.spacing={spacing}", f"time.t_end={t_end}"])
+        cfg["effects"] = paper_effects(cfg["effects"])   # swirl3d.yaml also ships 'collision'
         times = tuple(float(t) for t in np.arange(SNAP_DT[scene], t_end - 1e-9, SNAP_DT[scene]))
         snaps = {}
 
