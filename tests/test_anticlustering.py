@@ -1,5 +1,6 @@
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -10,6 +11,11 @@ from mpsjax.effects import anticlustering, collision
 from mpsjax.model import Model, make_params
 from mpsjax.scheme import Scheme
 from mpsjax.state import make_state
+
+# each a single program: op by op, the eager evaluation compiled ~150 one-op programs per test
+_anticlustering = jax.jit(anticlustering, static_argnums=0)
+_collision = jax.jit(collision, static_argnums=0)
+_pairs = jax.jit(op.pairs)
 
 
 def _setup(rng, d, kname, jitter=0.35):
@@ -24,7 +30,7 @@ def _setup(rng, d, kname, jitter=0.35):
     m = Model(sch, d, l0, 2.1, 2.1, lc, lc, ("anticlustering",), 0.97, 0.97, 0.3, 1e-8, 100,
               0.99, 0.2, 1e-9, 1.0, 0.125)
     nb = neighbors.allocate(x, np.ones(len(x), bool), 2.1, 0.0)
-    p = op.pairs(s.position, nb.idx, s.active, 100.0)
+    p = _pairs(s.position, nb.idx, s.active, 100.0)
     return m, s, p
 
 
@@ -35,7 +41,7 @@ def test_momentum_conserved_and_kinetic_energy_never_added(rng, d, kname, dt):
     for trial in range(5):
         m, s, p = _setup(rng, d, kname)
         params = make_params(1000.0, 0.0, np.zeros(d), 1.0 + trial, 2.0, 20.0, jnp.float64)
-        acc = np.asarray(anticlustering(m, params, s, p, dt))
+        acc = np.asarray(_anticlustering(m, params, s, p, dt))
         assert np.abs(acc).max() > 0, "force inactive: test would be vacuous"
         # linear momentum (equal masses): sum of accelerations is zero to rounding
         assert np.abs(acc.sum(0)).max() <= 1e-12 * np.abs(acc).max() * len(acc)
@@ -51,16 +57,16 @@ def test_only_approaching_close_pairs_interact(rng):
     d = 2
     m, s, p = _setup(rng, d, "OK", jitter=0.0)  # regular lattice: every distance >= l0 > 0.99 l0
     params = make_params(1000.0, 0.0, np.zeros(d), 1.0, 2.0, 20.0, jnp.float64)
-    assert np.abs(np.asarray(anticlustering(m, params, s, p, 1e-3))).max() == 0
+    assert np.abs(np.asarray(_anticlustering(m, params, s, p, 1e-3))).max() == 0
     # two particles closer than 0.99 l0 separating: no force
     x = np.array([[0.0, 0.0], [0.5, 0.0]])
     st = make_state(x, np.array([[-1.0, 0.0], [1.0, 0.0]]), np.zeros(2), jnp.float64)
     nb = neighbors.allocate(x, np.ones(2, bool), 2.1, 0.0)
-    pp = op.pairs(st.position, nb.idx, st.active, 100.0)
-    assert np.abs(np.asarray(anticlustering(m, params, st, pp, 1e-3))).max() == 0
+    pp = _pairs(st.position, nb.idx, st.active, 100.0)
+    assert np.abs(np.asarray(_anticlustering(m, params, st, pp, 1e-3))).max() == 0
     # approaching: repulsive, along the line of centres
     st = st.replace(velocity=jnp.asarray([[1.0, 0.0], [-1.0, 0.0]]))
-    a = np.asarray(anticlustering(m, params, st, pp, 1e-3))
+    a = np.asarray(_anticlustering(m, params, st, pp, 1e-3))
     assert a[0, 0] < 0 < a[1, 0] and a[0, 1] == 0
 
 
@@ -76,9 +82,9 @@ def test_collision_reverses_close_approaches_with_restitution_and_conserves_mome
     kind = np.array([0, 0, 0, 1, 0, 0])
     st = make_state(x, u, kind, jnp.float64)
     nb = neighbors.allocate(x, np.ones(len(x), bool), 2.1, 0.0)
-    pp = op.pairs(st.position, nb.idx, st.active, 100.0)
+    pp = _pairs(st.position, nb.idx, st.active, 100.0)
     dt = 1e-2
-    xn, un = (np.asarray(v) for v in collision(m, {}, st, pp, None, None, dt))
+    xn, un = (np.asarray(v) for v in _collision(m, {}, st, pp, None, None, dt))
     want = u.copy()
     want[0, 0], want[1, 0] = -0.2, 0.2          # v_n = -2 -> +0.4, shared equally
     want[2, 0] = -0.2                           # against the fixed wall: the whole change
@@ -86,4 +92,4 @@ def test_collision_reverses_close_approaches_with_restitution_and_conserves_mome
     np.testing.assert_allclose(xn, x + dt * (want - u), rtol=0, atol=1e-14)
     assert np.abs((un - u)[[0, 1, 4, 5]].sum(0)).max() < 1e-14   # fluid pairs: momentum kept
     st = st.replace(velocity=jnp.asarray(-u))     # every pair separating: nothing happens
-    assert np.array_equal(np.asarray(collision(m, {}, st, pp, None, None, dt)[1]), -u)
+    assert np.array_equal(np.asarray(_collision(m, {}, st, pp, None, None, dt)[1]), -u)
