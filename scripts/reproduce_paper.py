@@ -41,8 +41,10 @@ def run_cached(scene, case, spacing, t_end, log):
     npz, js = os.path.join(CACHE, key + ".npz"), os.path.join(CACHE, key + ".json")
     if not (os.path.exists(npz) and os.path.exists(js)):
         import mpsjax
+        from mpsjax.effects import paper_effects
         cfg = mpsjax.load_config(os.path.join(ROOT, "configs", f"{scene}.yaml"),
                                  [f"scheme={case}", f"particles.spacing={spacing}", f"time.t_end={t_end}"])
+        cfg["effects"] = paper_effects(cfg["effects"])   # swirl3d.yaml also ships 'collision'
         times = tuple(float(t) for t in np.arange(SNAP_DT[scene], t_end - 1e-9, SNAP_DT[scene]))
         snaps = {}
 
