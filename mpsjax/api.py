@@ -117,7 +117,8 @@ def build(cfg: dict) -> Built:
         surface_asymmetry=pr["asymmetry_threshold"], density_relaxation=pr["density_relaxation"],
         switch_width=pr["switch_width"], ac_switch_width=cfg["anticlustering"]["switch_width"],
         shifting_max=cfg["shifting"]["max_shift"], period=tuple(data.period),
-        curvature=cfg["surface_tension"]["curvature"])
+        curvature=cfg["surface_tension"]["curvature"],
+        curvature_band=float(cfg["surface_tension"]["band_width"]))
     gravity = scene.setting(cfg, "gravity")
     cs = cfg["anticlustering"]["sound_speed"]
     cs = 10.0 * data.velocity_scale if cs is None else cs

@@ -72,6 +72,7 @@ DEFAULTS = {
     },
     "surface_tension": {             # effect 'surface_tension' (mpsjax/surface_tension.py)
         "curvature": "colour_fit",   # colour_fit | kernel_gradient (docs/two_phase.md)
+        "band_width": 0.0,           # free-surface margin over which kappa fades in; 0 = hard band
     },
     "shifting": {                    # effect 'shifting' (mpsjax/shifting.py, Lind et al. 2012)
         "coefficient": 3.0,          # A of D = A l0 |u| dt (docs/method_notes.md)
@@ -403,6 +404,7 @@ def validate(cfg: dict) -> None:
     _num(cfg, "fluid.viscosity", 0, 1e3)                   # m2/s
     _num(cfg, "fluid.surface_tension", 0, 1e3)             # N/m
     _choice(cfg, "surface_tension.curvature", CURVATURES)
+    _num(cfg, "surface_tension.band_width", 0, 1)
     _num(cfg, "time.t_end", 0, lo_open=True, allow_none=True)
     _num(cfg, "time.courant", 0, 1, lo_open=True, hi_open=True)
     _num(cfg, "time.dt_max", 0, lo_open=True, allow_none=True)

@@ -49,6 +49,7 @@ class Model:
     shifting_max: float = 0.2       # |dr| < shifting_max l0 (effect 'shifting')
     period: tuple = ()              # per axis a periodic box length or 0; () none (neighbors)
     curvature: str = "colour_fit"   # surface_tension.CURVATURES (effect 'surface_tension')
+    curvature_band: float = 0.0     # margin width over which the curvature fades in (0: hard band)
 
     @property
     def kernel(self) -> kernels.Kernel:

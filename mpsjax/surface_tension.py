@@ -32,6 +32,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from . import operators as op
+from . import surface as fs
 from .state import FLUID
 
 SMOOTHING = 2
@@ -68,18 +69,30 @@ def normals(model, pairs, fluid, method="colour_fit"):
     return jnp.where(ok[:, None], -g / gabs[:, None], 0.0), w
 
 
-def _divergence(model, pairs, nhat, band, w, tensor):
+def band_weight(model, pairs, band):
+    """s_i in [0, 1] of the free-surface particles ``band`` (0 elsewhere): 1 with
+    ``model.curvature_band`` = 0, else the smooth indicator S(m_i/width) of the free-surface
+    margin m_i (mpsjax.surface; m = 0 where a particle enters the surface)."""
+    if model.curvature_band == 0:
+        return band.astype(pairs.r.dtype)
+    m = fs.margin(model, pairs, op.number_density(pairs, model.kernel, model.re_n), pairs.valid)
+    return jnp.where(band, fs.indicator(m, model.curvature_band), 0.0)
+
+
+def _divergence(model, pairs, nhat, band, w, tensor, s):
     """(div nhat, ok) at the free-surface particles (module docstring): the scalar fit
     (d - 1) tr A/tr B, or with ``tensor`` tr(A Bn^-1) where Bn is regular; ok where the
-    tangential neighbours carry enough weight."""
+    tangential neighbours carry enough weight.  Neighbour j weighs w s_j (``band_weight``)."""
     d, l0 = model.dim, model.spacing
-    wb = jnp.where(band[pairs.j] & band[:, None], w, 0.0)       # free-surface pairs
+    on = band[pairs.j] & band[:, None]
+    wb = jnp.where(on, w * s[pairs.j], 0.0)                     # free-surface pairs
     en = jnp.sum(pairs.rij * nhat[:, None, :], axis=-1)
     xi = pairs.rij - en[..., None] * nhat[:, None, :]                     # tangential r_ij
     dn = op.gather(nhat, pairs) - nhat[:, None, :]
     tr_a = jnp.sum(wb * jnp.sum(dn * xi, axis=-1), axis=1)
     tr_b = jnp.sum(wb * jnp.sum(xi * xi, axis=-1), axis=1)
-    ok = band & (tr_b > 0.25 * l0 ** 2 * jnp.max(w))
+    tr_b_all = jnp.sum(jnp.where(on, w, 0.0) * jnp.sum(xi * xi, axis=-1), axis=1)
+    ok = band & (tr_b_all > 0.25 * l0 ** 2 * jnp.max(w)) & (tr_b > 0)
     scalar = jnp.where(ok, (d - 1) * tr_a / jnp.where(ok, tr_b, 1.0), 0.0)
     if not tensor or d == 2:             # in 2D tr(A Bn^-1) = tr A/tr B exactly
         return scalar, ok
@@ -99,12 +112,14 @@ def curvature(model, pairs, fluid, surface, method=None):
     d, l0 = model.dim, model.spacing
     band = fluid & surface
     nhat, w = normals(model, pairs, fluid, method)
-    kappa, ok = _divergence(model, pairs, nhat, band, w, method == "kernel_gradient")
-    w_self = model.kernel.w(jnp.asarray(l0, w.dtype), model.re_n)
+    s = band_weight(model, pairs, band)
+    kappa, ok = _divergence(model, pairs, nhat, band, w, method == "kernel_gradient", s)
+    w_self = model.kernel.w(jnp.asarray(l0, w.dtype), model.re_n) * s
     for _ in range(SMOOTHING):
-        ws = jnp.where(ok[pairs.j] & ok[:, None], w, 0.0)
-        kappa = jnp.where(ok, (w_self * kappa + jnp.sum(ws * op.gather(kappa, pairs), axis=1))
-                          / (w_self + jnp.sum(ws, axis=1)), 0.0)
+        ws = jnp.where(ok[pairs.j] & ok[:, None], w * s[pairs.j], 0.0)
+        total = w_self + jnp.sum(ws, axis=1)
+        kappa = jnp.where(ok & (total > 0), (w_self * kappa + jnp.sum(
+            ws * op.gather(kappa, pairs), axis=1)) / jnp.where(total > 0, total, 1.0), 0.0)
     # the interface lies l0/2 outside the surface particles' centres: curvature of that offset
     # surface (radius 1/kappa + l0/2 per principal direction, d - 1 of them)
     kappa = kappa / jnp.maximum(1.0 + kappa * l0 / (2 * (d - 1)), 0.5)

@@ -64,10 +64,15 @@ def curvature_response(spacings, kas, overrides=(), eps=0.05):
             a = cfg["geometry"]["radius"]
             nb = neighbors.allocate(s.position, s.active, m.r_search, 0.0, period=m.period)
             pr = op.pairs(s.position, nb.idx, s.active, m.far, m.period)
-            surf = fs.margin(m, pr, op.number_density(pr, m.kernel, m.re_n), pr.valid) > 0
+            margin = fs.margin(m, pr, op.number_density(pr, m.kernel, m.re_n), pr.valid)
+            surf = margin > 0
             kap = np.asarray(surface_tension.curvature(m, pr, s.active, surf))[np.asarray(surf)]
             c = np.cos(ka / a * np.asarray(s.position[:, 2])[np.asarray(surf)])
-            k0, k1 = np.linalg.lstsq(np.column_stack([np.ones_like(c), c]), kap, rcond=None)[0]
+            # each particle weighted by its Dirichlet weight s (pressure.surface_width; 1 for
+            # the hard switch): how much of its sigma kappa the PPE imposes
+            sw = np.sqrt(np.asarray(fs.indicator(margin, m.surface_width))[np.asarray(surf)])
+            k0, k1 = np.linalg.lstsq(np.column_stack([np.ones_like(c), c]) * sw[:, None],
+                                     kap * sw, rcond=None)[0]
             print(f"| a/{a / l0:.3g} | {ka} | {k0 * a:.3f} | {k1 * a / eps:+.3f} | {ka * ka - 1:+.3f} "
                   f"| {len(c)} |")
 
