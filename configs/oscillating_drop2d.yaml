@@ -4,6 +4,13 @@ scene: oscillating_drop2d
 scheme: MPS-HS-HL-ECS-GC-BK
 precision: float64
 effects: [viscosity, surface_tension]
+# kernel_gradient normals (not the schema's colour_fit, whose normals read the mode-2 lattice strain
+# as curvature: period -10 %) and the smooth Dirichlet band (the hard switch: +11.8 %): measured
+# period -0.1 % at l0 = 1 mm (docs/two_phase.md, "Capillary drops against theory")
+surface_tension:
+  curvature: kernel_gradient
+pressure:
+  surface_width: 0.1
 fluid:
   density: 1000.0
   viscosity: 1.0e-4                   # 100 x water: viscous decay rate 4 nu/R^2 = 7 /s

@@ -2,11 +2,16 @@
 # wavelength, perturbed r = a (1 + eps cos kz) by Rayleigh's linear mode, at rest, no gravity.
 # Capillary time sqrt(rho a^3/sigma) = 4.63e-4 s; at ka = 0.7 the inviscid growth rate is
 # 0.343/t_c = 741/s (scripts/rayleigh_plateau.py, docs/two_phase.md). As shipped (a/8, ~14k
-# particles, ~800 steps) it has not been run to its end on 2 cores; the measured a/4 runs diverge
-# (CG) near 1.7 ms and the a/8 curvature response is wrong at ka = 0.9 (docs/two_phase.md).
+# particles, ~800 steps) it has not been run to its end on 2 cores (docs/two_phase.md).
 scene: rayleigh_plateau3d
 scheme: MPS-HS-HL-ECS-GC-BK
 effects: [surface_tension]
+# kernel_gradient curvature with the smooth curvature band (not the schema's colour_fit: growth
+# +58..+121 %): measured at a/4 within 10 % of Rayleigh at ka = 0.5, 0.7, 0.9; at a/6 not
+# (docs/two_phase.md, "Rayleigh-Plateau break-up")
+surface_tension:
+  curvature: kernel_gradient
+  band_width: 0.1
 particles:
   spacing: 3.125e-5            # a/8
 fluid:

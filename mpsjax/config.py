@@ -486,10 +486,11 @@ def _validate_rest(cfg: dict) -> None:
     if cfg["fluid"]["surface_tension"] > 0 and "surface_tension" not in effects:
         raise ConfigError("fluid.surface_tension: is > 0 but 'surface_tension' is not in effects "
                           "(it would be ignored)")
-    curv = cfg["surface_tension"]["curvature"]
-    if curv != DEFAULTS["surface_tension"]["curvature"] and "surface_tension" not in effects:
-        raise ConfigError(f"surface_tension.curvature: is {curv!r} but 'surface_tension' is not in "
-                          "effects (it would be ignored)")
+    for key in ("curvature", "band_width"):
+        v = cfg["surface_tension"][key]
+        if v != DEFAULTS["surface_tension"][key] and "surface_tension" not in effects:
+            raise ConfigError(f"surface_tension.{key}: is {v!r} but 'surface_tension' is not in "
+                              "effects (it would be ignored)")
     dt_max = scene.setting(cfg, "time.dt_max")
     if dt_max is not None and cfg["time"]["dt_min"] >= dt_max:
         raise ConfigError(f"time.dt_min: {cfg['time']['dt_min']} must be below time.dt_max ({dt_max})")

@@ -92,7 +92,10 @@ def _divergence(model, pairs, nhat, band, w, tensor, s):
     tr_a = jnp.sum(wb * jnp.sum(dn * xi, axis=-1), axis=1)
     tr_b = jnp.sum(wb * jnp.sum(xi * xi, axis=-1), axis=1)
     tr_b_all = jnp.sum(jnp.where(on, w, 0.0) * jnp.sum(xi * xi, axis=-1), axis=1)
-    ok = band & (tr_b_all > 0.25 * l0 ** 2 * jnp.max(w)) & (tr_b > 0)
+    # against a lattice neighbour's weight w(l0), not the largest w of the state (which jumps
+    # whenever any two particles anywhere come closer than l0)
+    w_l0 = model.kernel.w(jnp.asarray(l0, w.dtype), model.re_n)
+    ok = band & (tr_b_all > 0.25 * l0 ** 2 * w_l0) & (tr_b > 0)
     scalar = jnp.where(ok, (d - 1) * tr_a / jnp.where(ok, tr_b, 1.0), 0.0)
     if not tensor or d == 2:             # in 2D tr(A Bn^-1) = tr A/tr B exactly
         return scalar, ok

@@ -153,7 +153,7 @@ def test_column_curvature_response_sign(ka):
     within 10 % (measured 1.07 at ka = 0.7: a = 4 l0)."""
     cfg = mpsjax.load_config(ROOT / "configs" / "rayleigh_plateau3d.yaml", overrides=[
         "particles.spacing=6.25e-5", f"geometry.wavenumber={ka}", "geometry.amplitude=0.05",
-        "surface_tension.curvature=kernel_gradient"])
+        "surface_tension.curvature=kernel_gradient", "surface_tension.band_width=0"])
     b = mpsjax.build(cfg)
     a = cfg["geometry"]["radius"]
     kappa, surf = _curvature_and_surface(b.model, b.state)
@@ -162,6 +162,53 @@ def test_column_curvature_response_sign(ka):
     theory = ka * ka - 1
     assert abs(k0 * a - 1) < 0.10, k0 * a
     assert np.sign(k1) == np.sign(theory) and abs(k1 * a / 0.05 - theory) < 0.2, k1 * a / 0.05
+
+
+def _band_entry_jumps(band_widths):
+    """A lattice disc (R = 8 l0, kernel_gradient): the second-layer particle q at (7, 0) l0 slides
+    along y by -0.5..0.5 l0 (31 positions) and enters the free surface (its margin crosses 0).
+    Per ``surface_tension.band_width``: (largest change of kappa R over the other particles that
+    stay on or off the surface, across q's entry; the median such change per step elsewhere)."""
+    b = mpsjax.build(_config(["surface_tension.curvature=kernel_gradient"]))
+    models = [dataclasses.replace(b.model, curvature_band=w) for w in band_widths]
+    g = np.stack(np.meshgrid(np.arange(-9, 10), np.arange(-9, 10), indexing="ij"),
+                 -1).reshape(-1, 2) * L0
+    x = g[np.linalg.norm(g, axis=1) <= 8 * L0]
+    q = int(np.argmin(np.linalg.norm(x - [7 * L0, 0.0], axis=1)))
+    s = make_state(x, 0 * x, np.full(len(x), FLUID), jnp.float64)
+    nb = neighbors.allocate(s.position, s.active, b.model.r_search, 1.0 * L0)
+
+    @jax.jit
+    @jax.vmap
+    def go(dy):
+        m = models[0]
+        pr = op.pairs(s.position.at[q, 1].add(dy), nb.idx, s.active, m.far, m.period)
+        surf = op.free_surface(op.number_density(pr, m.kernel, m.re_n), m.lc_n.n0,
+                               m.surface_threshold)
+        return [surface_tension.curvature(m, pr, s.active, surf) for m in models], surf
+
+    kappas, surf = go(jnp.linspace(-0.5, 0.5, 31) * L0)
+    surf = np.asarray(surf)
+    steady = (surf[1:] == surf[:-1])
+    steady[:, q] = False
+    cross = surf[1:, q] != surf[:-1, q]
+    assert cross.any()
+    out = []
+    for kappa in kappas:
+        dk = np.where(steady, np.abs(np.diff(np.asarray(kappa), axis=0)), 0.0).max(axis=1) * 8 * L0
+        out.append((dk[cross].max(), np.median(dk[~cross])))
+    return out
+
+
+def test_band_width_fades_in_an_entering_particle():
+    """surface_tension.band_width (the curvature band weighted by the smooth indicator of the
+    free-surface margin): when a particle enters the surface its neighbours' curvature does not
+    jump (kappa R changes across the entry by at most 2 x the median per-step change, measured
+    0.13 against 0.076, and by under 0.2 x the hard band's jump), while with the hard band
+    (band_width = 0) it jumps (measured 1.15, 62 x its median step 0.019)."""
+    (jump_hard, step_hard), (jump, step) = _band_entry_jumps((0.0, 0.1))
+    assert jump_hard > 5 * step_hard, (jump_hard, step_hard)
+    assert jump < 2 * step and jump < 0.2 * jump_hard, (jump, step, jump_hard)
 
 
 def _surface_spread(state):
@@ -222,6 +269,10 @@ def test_config_errors():
         _config(["surface_tension.curvature=kernel"])
     with pytest.raises(ConfigError, match="surface_tension.curvature: is 'kernel_gradient' but"):
         _config(["surface_tension.curvature=kernel_gradient"], effects="[viscosity]", sigma=0.0)
+    with pytest.raises(ConfigError, match="surface_tension.band_width: is 0.1 but"):
+        _config(["surface_tension.band_width=0.1"], effects="[viscosity]", sigma=0.0)
+    with pytest.raises(ConfigError, match="surface_tension.band_width"):
+        _config(["surface_tension.band_width=-0.1"])
 
 
 def test_curvature_of_a_lattice_ball_3d():
@@ -305,8 +356,11 @@ def test_resting_drop_3d_young_laplace():
 
 @pytest.fixture(scope="module")
 def oscillating_drop():
-    """oscillating_drop2d (177 particles, R = 7.5 l0) for 0.25 s, about 1.3 periods."""
-    b, rows, _ = _scene_run("oscillating_drop2d", "time.t_end=0.25", "time.dt_max=8e-4")
+    """oscillating_drop2d as shipped (177 particles, R = 7.5 l0; kernel_gradient, smooth
+    Dirichlet band) for 0.3 s, about 1.5 periods, at dt 6e-4 (at 8e-4 the first half cycles
+    of this model are not a clean mode: period +3 %, the second half-cycle amplitude 1.11 x the
+    first; to 0.25 s the median of 1.3 periods biases the half-cycle amplitudes)."""
+    b, rows, _ = _scene_run("oscillating_drop2d", "time.t_end=0.3", "time.dt_max=6e-4")
     return b, oscillation(rows["time"], rows["semi_major"])
 
 
@@ -318,10 +372,8 @@ def test_oscillating_drop_amplitude_decays(oscillating_drop):
 
 
 @pytest.mark.heavy
-@pytest.mark.xfail(strict=True, reason="issue 16 criterion not met: the curvature reads the "
-                   "lattice strain of the mode-2 flow as curvature (c2 x 1.25), so the period is "
-                   "-11 % at R = 7.5 l0, -21 % at 10.7 l0 (docs/two_phase.md)")
 def test_oscillating_drop_period_rayleigh(oscillating_drop):
-    """The period of semi_major is Rayleigh's 2 pi/omega, omega^2 = 6 sigma/(rho R^3), within 10 %."""
+    """The period of semi_major is Rayleigh's 2 pi/omega, omega^2 = 6 sigma/(rho R^3), within 10 %
+    (measured +1.4 %; the 0.45 s run of scripts/drops.py: -0.1 %)."""
     b, (period, _) = oscillating_drop
     assert abs(period / b.scene.exact["period"] - 1) < 0.10, period / b.scene.exact["period"]
