@@ -357,10 +357,10 @@ def test_resting_drop_3d_young_laplace():
 @pytest.fixture(scope="module")
 def oscillating_drop():
     """oscillating_drop2d as shipped (177 particles, R = 7.5 l0; kernel_gradient, smooth
-    Dirichlet band) for 0.3 s, about 1.5 periods, at dt 6e-4 (at 8e-4 the first half cycles
+    Dirichlet band) for 0.3 s, about 1.5 periods, at dt 7e-4 (at 8e-4 the first half cycles
     of this model are not a clean mode: period +3 %, the second half-cycle amplitude 1.11 x the
     first; to 0.25 s the median of 1.3 periods biases the half-cycle amplitudes)."""
-    b, rows, _ = _scene_run("oscillating_drop2d", "time.t_end=0.3", "time.dt_max=6e-4")
+    b, rows, _ = _scene_run("oscillating_drop2d", "time.t_end=0.3", "time.dt_max=7e-4")
     return b, oscillation(rows["time"], rows["semi_major"])
 
 
@@ -374,6 +374,6 @@ def test_oscillating_drop_amplitude_decays(oscillating_drop):
 @pytest.mark.heavy
 def test_oscillating_drop_period_rayleigh(oscillating_drop):
     """The period of semi_major is Rayleigh's 2 pi/omega, omega^2 = 6 sigma/(rho R^3), within 10 %
-    (measured +1.4 %; the 0.45 s run of scripts/drops.py: -0.1 %)."""
+    (measured +1.3 %; the 0.45 s run of scripts/drops.py at dt 4e-4: -0.1 %)."""
     b, (period, _) = oscillating_drop
     assert abs(period / b.scene.exact["period"] - 1) < 0.10, period / b.scene.exact["period"]
