@@ -25,7 +25,13 @@ Curvature of free-surface particle i (pairs at r*, fluid neighbours only), two m
     directions.  In 2D the two fits coincide;
   * both: g smoothed ``NORMAL_SMOOTHING`` times over the fluid neighbours; kappa averaged over i
     and its free-surface neighbours (weights w, ``SMOOTHING`` passes), moved to the interface
-    l0/2 outside the centres and clipped to |kappa| <= 1/l0.
+    l0/2 outside the centres and clipped to |kappa| <= 1/l0;
+  * the band (setting ``surface_tension.band_width``, ``model.curvature_band``): with width 0
+    every free-surface particle counts fully; with width > 0 neighbour j weighs w s_j in the fit
+    and in the smoothing passes, s_j = S(m_j/width) the smooth indicator of its free-surface
+    margin (mpsjax.surface), so a particle entering the surface (m = 0+) takes the curvature of
+    the surface layer around it instead of its own (that of a surface l0 deeper) and changes
+    its neighbours' curvature continuously (docs/two_phase.md, "Surface tension").
 """
 from __future__ import annotations
 

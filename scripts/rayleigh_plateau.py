@@ -148,12 +148,15 @@ def main():
         print(f"pinch-off (ka = 0.7): status {res.status}, t = {rows['time'][k]:.4g} s "
               f"(t/t_c = {rows['time'][k] / tc:.2f}), r_neck = {rows['r_neck'][k]:.3g} m, "
               f"n_droplets = {nd[-1]:.0f}, n_satellites = {rows['n_satellites'][-1]:.0f}, "
-              f"volume change max {100 * np.max(np.abs(vol / vol[0] - 1)):.2f} %, "
+              f"volume change max {100 * np.max(np.abs(vol / vol[0] - 1)):.2f} % "
+              f"({100 * np.max(np.abs(vol[:k + 1] / vol[0] - 1)):.2f} % up to the pinch-off), "
               f"{res.steps} steps, {wall:.0f} s")
         out["pinch"] = dict(status=res.status, reason=res.reason, t_pinch=float(rows["time"][k]),
                             n_droplets=float(nd[-1]), n_satellites=float(rows["n_satellites"][-1]),
                             volume_change=float(np.max(np.abs(vol / vol[0] - 1))),
-                            r_neck=rows["r_neck"].tolist(), time=rows["time"].tolist())
+                            r_neck=rows["r_neck"].tolist(), time=rows["time"].tolist(),
+                            series={q: rows[q].tolist() for q in ("n_droplets", "n_satellites",
+                                                                  "volume", "r_bulge")})
     if a.json:
         Path(a.json).write_text(json.dumps(out))
 

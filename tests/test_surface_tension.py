@@ -250,7 +250,11 @@ def test_zero_sigma_changes_nothing_and_absent_effect_is_not_traced():
 
 @pytest.mark.parametrize("curvature", ["colour_fit", "kernel_gradient"])
 def test_float32_step_is_finite(curvature):
-    b = mpsjax.build(_config(["precision=float32", f"surface_tension.curvature={curvature}"]))
+    """One float32 step of each curvature model (kernel_gradient with the smooth band, as the
+    shipped rayleigh_plateau3d config) gives a finite, converged, positive Laplace pressure."""
+    band = "0.1" if curvature == "kernel_gradient" else "0"
+    b = mpsjax.build(_config(["precision=float32", f"surface_tension.curvature={curvature}",
+                              f"surface_tension.band_width={band}"]))
     nb = neighbors.allocate(b.state.position, b.state.active, b.model.r_search, 0.5 * L0)
     s, info = jax.jit(lambda p, s: b.step(p, s, nb.idx, 1e-4))(b.params, b.state)
     assert s.pressure.dtype == jnp.float32 and bool(jnp.all(jnp.isfinite(s.pressure)))
