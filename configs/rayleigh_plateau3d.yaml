@@ -8,7 +8,9 @@ scheme: MPS-HS-HL-ECS-GC-BK
 effects: [surface_tension]
 # kernel_gradient curvature with the smooth curvature band (not the schema's colour_fit: growth
 # +58..+121 %): measured at a/4 within 10 % of Rayleigh at ka = 0.5, 0.7, 0.9; at a/6 not
-# (docs/two_phase.md, "Rayleigh-Plateau break-up")
+# (docs/two_phase.md, "Rayleigh-Plateau break-up"). Inviscid, the a/4 column breaks down before
+# pinch-off; with --set "effects=[viscosity,surface_tension]" fluid.viscosity=1e-5 it pinches off
+# into one drop per wavelength.
 surface_tension:
   curvature: kernel_gradient
   band_width: 0.1

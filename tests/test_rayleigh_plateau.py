@@ -62,13 +62,14 @@ def _growth(ka, t_end):
 
 def test_column_grows_at_ka_07_at_the_order_of_rayleigh():
     """ka = 0.7, a/4, from rest: A(t)/A(0) = cosh(omega t) in linear theory; after 6e-4 s
-    (omega t = 0.44) the omega of the measured ratio is within a factor 2 of Rayleigh's (the
-    coarse column's curvature is off: docs/two_phase.md); the volume stays within 1 %."""
+    (omega t = 0.44) the omega of the measured ratio is Rayleigh's within 15 % (the shipped
+    kernel_gradient + band_width model: measured 0.98; colour_fit 1.61, kernel_gradient with the
+    hard band 1.19: docs/two_phase.md); the volume stays within 1 % (measured 0.27 %)."""
     t = 6e-4
     ratio, dvol = _growth(0.7, t)
     omega = math.sqrt(rayleigh_plateau(0.7, SIGMA, RHO, A))
     measured = math.acosh(max(ratio[-1], 1.0)) / (t - 2e-5)
-    assert 0.5 * omega < measured < 2 * omega, (ratio[-1], measured, omega)
+    assert abs(measured / omega - 1) < 0.15, (ratio[-1], measured, omega)
     assert dvol < 0.01
 
 
