@@ -119,7 +119,8 @@ def build(cfg: dict) -> Built:
         shifting_max=cfg["shifting"]["max_shift"], period=tuple(data.period),
         collision_ratio=cfg["collision"]["distance_ratio"],
         collision_restitution=cfg["collision"]["restitution"],
-        curvature=cfg["surface_tension"]["curvature"])
+        curvature=cfg["surface_tension"]["curvature"],
+        curvature_band=float(cfg["surface_tension"]["band_width"]))
     gravity = scene.setting(cfg, "gravity")
     cs = cfg["anticlustering"]["sound_speed"]
     cs = 10.0 * data.velocity_scale if cs is None else cs

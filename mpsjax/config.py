@@ -72,6 +72,7 @@ DEFAULTS = {
     },
     "surface_tension": {             # effect 'surface_tension' (mpsjax/surface_tension.py)
         "curvature": "colour_fit",   # colour_fit | kernel_gradient (docs/two_phase.md)
+        "band_width": 0.0,           # free-surface margin over which kappa fades in; 0 = hard band
     },
     "shifting": {                    # effect 'shifting' (mpsjax/shifting.py, Lind et al. 2012)
         "coefficient": 3.0,          # A of D = A l0 |u| dt (docs/method_notes.md)
@@ -407,6 +408,7 @@ def validate(cfg: dict) -> None:
     _num(cfg, "fluid.viscosity", 0, 1e3)                   # m2/s
     _num(cfg, "fluid.surface_tension", 0, 1e3)             # N/m
     _choice(cfg, "surface_tension.curvature", CURVATURES)
+    _num(cfg, "surface_tension.band_width", 0, 1)
     _num(cfg, "time.t_end", 0, lo_open=True, allow_none=True)
     _num(cfg, "time.courant", 0, 1, lo_open=True, hi_open=True)
     _num(cfg, "time.dt_max", 0, lo_open=True, allow_none=True)
@@ -493,10 +495,11 @@ def _validate_rest(cfg: dict) -> None:
             if effect not in effects and v != DEFAULTS[effect][k]:
                 raise ConfigError(f"{effect}.{k}: is set but '{effect}' is not in effects "
                                   "(it would be ignored)")
-    curv = cfg["surface_tension"]["curvature"]
-    if curv != DEFAULTS["surface_tension"]["curvature"] and "surface_tension" not in effects:
-        raise ConfigError(f"surface_tension.curvature: is {curv!r} but 'surface_tension' is not in "
-                          "effects (it would be ignored)")
+    for key in ("curvature", "band_width"):
+        v = cfg["surface_tension"][key]
+        if v != DEFAULTS["surface_tension"][key] and "surface_tension" not in effects:
+            raise ConfigError(f"surface_tension.{key}: is {v!r} but 'surface_tension' is not in "
+                              "effects (it would be ignored)")
     dt_max = scene.setting(cfg, "time.dt_max")
     if dt_max is not None and cfg["time"]["dt_min"] >= dt_max:
         raise ConfigError(f"time.dt_min: {cfg['time']['dt_min']} must be below time.dt_max ({dt_max})")

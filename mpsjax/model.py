@@ -51,6 +51,7 @@ class Model:
     collision_restitution: float = 0.2   # ... collide with this coefficient of restitution
     period: tuple = ()              # per axis a periodic box length or 0; () none (neighbors)
     curvature: str = "colour_fit"   # surface_tension.CURVATURES (effect 'surface_tension')
+    curvature_band: float = 0.0     # margin width over which the curvature fades in (0: hard band)
 
     @property
     def kernel(self) -> kernels.Kernel:

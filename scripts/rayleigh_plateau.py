@@ -64,10 +64,15 @@ def curvature_response(spacings, kas, overrides=(), eps=0.05):
             a = cfg["geometry"]["radius"]
             nb = neighbors.allocate(s.position, s.active, m.r_search, 0.0, period=m.period)
             pr = op.pairs(s.position, nb.idx, s.active, m.far, m.period)
-            surf = fs.margin(m, pr, op.number_density(pr, m.kernel, m.re_n), pr.valid) > 0
+            margin = fs.margin(m, pr, op.number_density(pr, m.kernel, m.re_n), pr.valid)
+            surf = margin > 0
             kap = np.asarray(surface_tension.curvature(m, pr, s.active, surf))[np.asarray(surf)]
             c = np.cos(ka / a * np.asarray(s.position[:, 2])[np.asarray(surf)])
-            k0, k1 = np.linalg.lstsq(np.column_stack([np.ones_like(c), c]), kap, rcond=None)[0]
+            # each particle weighted by its Dirichlet weight s (pressure.surface_width; 1 for
+            # the hard switch): how much of its sigma kappa the PPE imposes
+            sw = np.sqrt(np.asarray(fs.indicator(margin, m.surface_width))[np.asarray(surf)])
+            k0, k1 = np.linalg.lstsq(np.column_stack([np.ones_like(c), c]) * sw[:, None],
+                                     kap * sw, rcond=None)[0]
             print(f"| a/{a / l0:.3g} | {ka} | {k0 * a:.3f} | {k1 * a / eps:+.3f} | {ka * ka - 1:+.3f} "
                   f"| {len(c)} |")
 
@@ -143,12 +148,15 @@ def main():
         print(f"pinch-off (ka = 0.7): status {res.status}, t = {rows['time'][k]:.4g} s "
               f"(t/t_c = {rows['time'][k] / tc:.2f}), r_neck = {rows['r_neck'][k]:.3g} m, "
               f"n_droplets = {nd[-1]:.0f}, n_satellites = {rows['n_satellites'][-1]:.0f}, "
-              f"volume change max {100 * np.max(np.abs(vol / vol[0] - 1)):.2f} %, "
+              f"volume change max {100 * np.max(np.abs(vol / vol[0] - 1)):.2f} % "
+              f"({100 * np.max(np.abs(vol[:k + 1] / vol[0] - 1)):.2f} % up to the pinch-off), "
               f"{res.steps} steps, {wall:.0f} s")
         out["pinch"] = dict(status=res.status, reason=res.reason, t_pinch=float(rows["time"][k]),
                             n_droplets=float(nd[-1]), n_satellites=float(rows["n_satellites"][-1]),
                             volume_change=float(np.max(np.abs(vol / vol[0] - 1))),
-                            r_neck=rows["r_neck"].tolist(), time=rows["time"].tolist())
+                            r_neck=rows["r_neck"].tolist(), time=rows["time"].tolist(),
+                            series={q: rows[q].tolist() for q in ("n_droplets", "n_satellites",
+                                                                  "volume", "r_bulge")})
     if a.json:
         Path(a.json).write_text(json.dumps(out))
 
