@@ -23,12 +23,16 @@ def _system_at(rng, d=2, n=12, jitter=0.1):
     x = lattice(n, d, l0) + rng.uniform(-jitter, jitter, (n**d, d))
     act = np.ones(len(x), bool)
     nb = neighbors.allocate(x, act, re, 0.0)
-    p = op.pairs(jnp.asarray(x), nb.idx, jnp.asarray(act), 100.0)
     k = kernels.ORIGINAL
     lc = op.lattice_constants(k, re, l0, d)
-    n = op.number_density(p, k, re)
-    unknown = ~op.free_surface(n, lc.n0, 0.97)
-    a = op.laplacian_coefficients("hl", p, k, re, lc, p.valid)
+
+    @jax.jit
+    def ppe(x, idx, act):   # one program (op by op: ~50 one-op compiles)
+        p = op.pairs(x, idx, act, 100.0)
+        unknown = ~op.free_surface(op.number_density(p, k, re), lc.n0, 0.97)
+        return p, unknown, op.laplacian_coefficients("hl", p, k, re, lc, p.valid)
+
+    p, unknown, a = ppe(jnp.asarray(x), nb.idx, jnp.asarray(act))
     rhs = jnp.where(unknown, jnp.asarray(rng.normal(size=len(x))), 0.0)
     return x, a, p, unknown, rhs
 
@@ -116,9 +120,13 @@ def test_sources_signs(d):
     assert float(pressure.source_ecs(0.0, 0.1, 2.1, 2.0, 2.0, 2.0, 0.97, 1e-3)) > 0
 
 
+_coarse_space = jax.jit(pressure.coarse_space, static_argnums=(2, 3, 4))
+_coarse_operator = jax.jit(pressure.coarse_operator)
+
+
 def _coarse(x, unknown, l0, cell=4.0, re=2.1):
     h, size, degree = pressure.coarse_grid(x, unknown, l0, cell, re * l0)
-    return pressure.coarse_space(jnp.asarray(x), unknown, h, size, degree)
+    return _coarse_space(jnp.asarray(x), unknown, h, size, degree)
 
 
 # float32: 1e-4, since its reachable residual on this 60 x 60 patch is ~1e-5 (eps cond(A))
@@ -161,8 +169,8 @@ def test_coarse_operator_is_the_galerkin_product(rng):
     x, a, p, unknown, _ = _system_at(rng, d=3, n=9, jitter=0.2)
     h, size, degree = pressure.coarse_grid(x, unknown, l0, 2.2, 2.1)
     for m in (size, size // 3):      # all cells, and only the first third
-        co = pressure.coarse_space(jnp.asarray(x), unknown, h, m, degree)
-        s = np.asarray(pressure.coarse_operator(a, p.j, unknown, co))
+        co = _coarse_space(jnp.asarray(x), unknown, h, m, degree)
+        s = np.asarray(_coarse_operator(a, p.j, unknown, co))
         ids, nbr = np.asarray(co.ids), np.asarray(co.neighbors)
         P = np.zeros((len(ids), m))
         inc = np.asarray(unknown) & (ids < m)
