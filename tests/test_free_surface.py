@@ -11,16 +11,22 @@ from mpsjax import kernels, neighbors, operators as op, pressure, surface
 from mpsjax import shifting
 
 
+# the pair geometry and the operators below as jitted programs: op by op, a test compiled
+# ~50-100 one-op programs
+_op_pairs = jax.jit(op.pairs)
+
+
 def _pairs(x, re=2.1):
     act = np.ones(len(x), bool)
     nb = neighbors.allocate(x, act, re, 0.0)
-    return op.pairs(jnp.asarray(x), nb.idx, jnp.asarray(act), 100.0)
+    return _op_pairs(jnp.asarray(x), nb.idx, jnp.asarray(act), 100.0)
 
 
 def _asym(x, l0=1.0, re=2.1):
-    p = _pairs(x, re)
-    w = jnp.where(p.valid, kernels.BSPLINE.w(p.r, re), 0.0)
-    return np.asarray(surface.asymmetry(p, w, l0))
+    @jax.jit
+    def asym(p):
+        return surface.asymmetry(p, jnp.where(p.valid, kernels.BSPLINE.w(p.r, re), 0.0), l0)
+    return np.asarray(asym(_pairs(x, re)))
 
 
 @pytest.mark.parametrize("stretch", [1.0, 1.9, 0.6])
@@ -41,7 +47,7 @@ def test_asymmetry_is_zero_inside_any_lattice_and_large_on_its_surface(stretch):
         assert np.abs(a[below]).max() < 1e-3            # 3e-4: w(2 l0) of BK at 2.1 l0
     else:   # the number density of the stretched interior is off, A is not
         p = _pairs(x)
-        n = np.asarray(op.number_density(p, kernels.BSPLINE, 2.1))
+        n = np.asarray(jax.jit(lambda p: op.number_density(p, kernels.BSPLINE, 2.1))(p))
         lc = op.lattice_constants(kernels.BSPLINE, 2.1, 1.0, 2)
         assert np.abs(n[inner] / lc.n0 - 1).max() > 0.05
 
@@ -60,8 +66,8 @@ def _ppe(x, re=2.1):
     p = _pairs(x, re)
     k = kernels.BSPLINE
     lc = op.lattice_constants(k, re, 1.0, 2)
-    a = op.laplacian_coefficients("hl", p, k, re, lc, p.valid)
-    n = op.number_density(p, k, re)
+    a, n = jax.jit(lambda p: (op.laplacian_coefficients("hl", p, k, re, lc, p.valid),
+                              op.number_density(p, k, re)))(p)
     return p, a, n, lc
 
 
@@ -71,11 +77,13 @@ def test_penalty_at_full_weight_is_the_hard_dirichlet_solve(rng):
     p, a, n, lc = _ppe(x)
     surf = np.asarray(op.free_surface(n, lc.n0, 0.97))
     b = jnp.asarray(rng.uniform(1, 2, len(x)))
-    hard, ih = pressure.solve(a, p.j, jnp.asarray(~surf), jnp.where(~surf, b, 0.0),
-                              jnp.zeros(len(x)), 1e-12, 2000)
+    hard, ih = jax.jit(lambda a, j, un, b: pressure.solve(a, j, un, jnp.where(un, b, 0.0),
+                                                          jnp.zeros_like(b), 1e-12, 2000))(
+        a, p.j, jnp.asarray(~surf), b)
     s = jnp.asarray(surf, float)
-    soft, isoft = pressure.solve(a, p.j, jnp.ones(len(x), bool), (1 - s) * b, jnp.zeros(len(x)),
-                                 1e-12, 2000, penalty=pressure.surface_penalty(a, s))
+    soft, isoft = jax.jit(lambda a, j, s, b: pressure.solve(
+        a, j, jnp.ones(len(x), bool), (1 - s) * b, jnp.zeros_like(b), 1e-12, 2000,
+        penalty=pressure.surface_penalty(a, s)))(a, p.j, s, b)
     assert bool(ih.converged) and bool(isoft.converged)
     scale = float(jnp.abs(hard).max())
     assert float(jnp.abs(soft - hard).max()) < 1e-5 * scale
@@ -133,13 +141,13 @@ def test_shifting_pushes_a_close_pair_apart_and_keeps_a_lattice():
     k = kernels.BSPLINE
     model = type("M", (), dict(lc_n=op.lattice_constants(k, 2.1, 1.0, 2), kernel=k, re_n=2.1,
                                spacing=1.0, dim=2, shifting_max=0.2))()
-    dr = np.asarray(shifting.displacement(model, {"shifting": jnp.asarray(2.0)}, u, p,
-                                          jnp.zeros(len(x)), 0.2))
+    disp = jax.jit(lambda u, p: shifting.displacement(model, {"shifting": jnp.asarray(2.0)}, u, p,
+                                                      jnp.zeros(len(u)), 0.2))
+    dr = np.asarray(disp(u, p))
     assert dr[i, 0] < -0.05 and dr[j, 0] > 0.05                    # apart along the pair
     assert np.abs(dr).max() <= 0.2 + 1e-12
     x2 = lattice(10, 2)
-    dr2 = np.asarray(shifting.displacement(model, {"shifting": jnp.asarray(2.0)}, u, _pairs(x2),
-                                           jnp.zeros(len(x2)), 0.2))
+    dr2 = np.asarray(disp(u, _pairs(x2)))
     inner = np.abs(x2).max(axis=1) < 2.5
     assert np.abs(dr2[inner]).max() < 1e-12
 
