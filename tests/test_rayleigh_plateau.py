@@ -35,8 +35,12 @@ def test_initial_column_probes_and_a_cut_column_is_one_drop():
     nb = neighbors.allocate(s.position, s.active, m.r_search, 0.0, period=m.period)
     n0 = m.lc_n.n0
 
+    @jax.jit
+    def probes(st, idx):   # one program (op by op: ~100 one-op compiles)
+        return {k: f(st, n0, idx) for k, f in b.probes.items()}
+
     def probe(st, idx):
-        return {k: float(f(st, n0, idx)) for k, f in b.probes.items()}
+        return {k: float(v) for k, v in probes(st, idx).items()}
 
     p = probe(s, nb.idx)
     assert p["amplitude"] == pytest.approx(0.1, rel=0.1)
