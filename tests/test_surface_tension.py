@@ -55,14 +55,20 @@ def test_dirichlet_values_match_dense_solve():
     x = g + rng.uniform(-0.1, 0.1, g.shape)
     act = np.ones(len(x), bool)
     nb = neighbors.allocate(x, act, 2.1, 0.0)
-    pr = op.pairs(jnp.asarray(x), nb.idx, jnp.asarray(act), 100.0)
     k = mpsjax.kernels.ORIGINAL
     lc = op.lattice_constants(k, 2.1, 1.0, 2)
-    unknown = ~op.free_surface(op.number_density(pr, k, 2.1), lc.n0, 0.97)
-    a = op.laplacian_coefficients("hl", pr, k, 2.1, lc, pr.valid)
+
+    @jax.jit
+    def ppe(x, idx, act):   # one program (op by op: ~70 one-op compiles)
+        pr = op.pairs(x, idx, act, 100.0)
+        unknown = ~op.free_surface(op.number_density(pr, k, 2.1), lc.n0, 0.97)
+        return pr, unknown, op.laplacian_coefficients("hl", pr, k, 2.1, lc, pr.valid)
+
+    pr, unknown, a = ppe(jnp.asarray(x), nb.idx, jnp.asarray(act))
     rhs = jnp.where(unknown, jnp.asarray(rng.normal(size=len(x))), 0.0)
     known = jnp.where(unknown, 0.0, jnp.asarray(rng.uniform(1.0, 2.0, len(x))))
-    p, info = pressure.solve(a, pr.j, unknown, rhs, jnp.zeros_like(rhs), 1e-12, 1000, known=known)
+    p, info = jax.jit(lambda a, j, un, rhs, known: pressure.solve(
+        a, j, un, rhs, jnp.zeros_like(rhs), 1e-12, 1000, known=known))(a, pr.j, unknown, rhs, known)
     A = np.zeros((len(x), len(x)))
     an, j, un = np.asarray(a), np.asarray(pr.j), np.asarray(unknown)
     b = np.asarray(rhs).copy()
