@@ -56,9 +56,10 @@ def test_projection_divergence_free(bnd):
                         boundaries=bnd, density=1.2, viscosity=1e-3)
     rng = np.random.default_rng(1)
     s = gas.make_gas_state(cfg, tuple(rng.standard_normal(shape) for _ in range(d)))
-    div0 = float(jnp.max(jnp.abs(gas.divergence(cfg, s.velocity))))
-    u, _ = gas.project(cfg, s.velocity)
-    div1 = float(jnp.max(jnp.abs(gas.divergence(cfg, u))))
+    div = jax.jit(lambda v: jnp.max(jnp.abs(gas.divergence(cfg, v))))   # one program each
+    div0 = float(div(s.velocity))
+    u, _ = jax.jit(lambda v: gas.project(cfg, v))(s.velocity)
+    div1 = float(div(u))
     assert div0 > 1.0
     assert div1 < 1e-13 * div0
     # no-slip walls: the normal velocity on the upper wall face is zero

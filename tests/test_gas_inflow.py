@@ -2,6 +2,7 @@
 stream through an inflow/outflow box is steady, a box started at rest carries the inflow's flux
 through every section after one step, walls take a boundary layer without changing the flux,
 and the settings are checked (docs/two_phase.md, "Gas inflow")."""
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -26,7 +27,7 @@ def test_uniform_inflow_stream_is_steady(boundaries, u):
     uniform stream is an exact steady solution (the ghosts hold the inflow, the outflow copies),
     and from rest one projection already gives it (continuity along the stream)."""
     cfg = _box(boundaries, u)
-    step = gas.make_gas_step(cfg)
+    step = jax.jit(gas.make_gas_step(cfg))   # one program (op by op: ~80 one-op compiles)
     st = gas.make_gas_state(cfg)
     assert all(np.allclose(np.asarray(f), c) for f, c in zip(st.velocity, u))
     for _ in range(5):
@@ -45,7 +46,7 @@ def test_inflow_between_walls_keeps_the_section_flux():
     (a boundary layer) while every section carries the inflow's flux U H, and the field stays
     divergence-free."""
     cfg = _box((("inflow", "outflow"), "wall"), (2.0, 0.0))
-    step = gas.make_gas_step(cfg)
+    step = jax.jit(gas.make_gas_step(cfg))
     st = gas.make_gas_state(cfg)
     for _ in range(40):
         st, _ = step(st, 0.005)
