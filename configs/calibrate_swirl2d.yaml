@@ -15,6 +15,7 @@ anticlustering:
   beta: 2.0
   sound_speed: 1.0                    # small c_s: the AC damping is not saturated, so beta matters
   switch_width: 0.1                   # eq. 18's switch blended: a loss smooth in alpha, beta
+  approach_width: 0.1                 # and its v_n < 0 test (each crossing was a kink in J)
 pressure:
   surface_detection: asymmetry        # the smooth, robust free surface (docs/method_notes.md):
   surface_width: 0.25                 #   asymmetry detection, smooth Dirichlet band,

@@ -116,6 +116,7 @@ def build(cfg: dict) -> Built:
         surface_detection=pr["surface_detection"], surface_width=float(pr["surface_width"]),
         surface_asymmetry=pr["asymmetry_threshold"], density_relaxation=pr["density_relaxation"],
         switch_width=pr["switch_width"], ac_switch_width=cfg["anticlustering"]["switch_width"],
+        ac_approach_width=cfg["anticlustering"]["approach_width"],
         shifting_max=cfg["shifting"]["max_shift"], period=tuple(data.period),
         curvature=cfg["surface_tension"]["curvature"])
     gravity = scene.setting(cfg, "gravity")

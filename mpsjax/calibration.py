@@ -189,32 +189,58 @@ class Problem:
     def steps(self):
         return int(self.dts.shape[0])
 
-    def objective(self, values, nbrs):
-        """Pure, traceable: (J, (final RolloutCarry, rows)) at ``values`` on list ``nbrs``."""
+    def residuals(self, values, nbrs):
+        """Pure, traceable: (r, (final RolloutCarry, rows)) at ``values`` on list ``nbrs``, the
+        residual vector of the least squares J = sum_k r_k^2 (module docstring):
+        r_k = sqrt(w_k / sum w) (q_k - q_ref(t_k)) / max|q_ref|."""
         params, state = apply_values(self.built, self.base, values)
         fin, rows = self.rollout(params, ro.init_carry(state, nbrs), self.dts)
-        res = (rows[self.probe] - self.target) / self.scale
-        j = jnp.sum(self.weights * res**2) / jnp.sum(self.weights)
-        return j, (fin, rows)
+        w = jnp.sqrt(self.weights / jnp.sum(self.weights))
+        return w * (rows[self.probe] - self.target) / self.scale, (fin, rows)
 
-    def _fn(self, kind, keys):
-        if (kind, keys) not in self._jitted:
-            f = jax.value_and_grad(self.objective, has_aux=True) if kind == "grad" else self.objective
-            self._jitted[(kind, keys)] = jax.jit(f)
-        return self._jitted[(kind, keys)]
+    def objective(self, values, nbrs):
+        """Pure, traceable: (J, (final RolloutCarry, rows)) at ``values`` on list ``nbrs``."""
+        r, aux = self.residuals(values, nbrs)
+        return jnp.sum(r**2), aux
 
-    def _run(self, kind, values):
+    def jacobian_fn(self, keys):
+        """Pure: ``f(values, nbrs) -> (r, dr/d(keys) (P, K), (fin, rows))`` by forward mode, one
+        tangent per key of ``keys`` (vmapped ``jax.jvp``: no tape, memory of ~P+1 forward runs)."""
+        def f(values, nbrs):
+            def res(sub):
+                return self.residuals({**values, **sub}, nbrs)
+            sub = {k: values[k] for k in keys}
+            eye = jnp.eye(len(keys), dtype=self.dts.dtype)
+            basis = {k: eye[i] for i, k in enumerate(keys)}
+
+            def one(t):
+                return jax.jvp(res, (sub,), (t,), has_aux=True)
+            r, dr, aux = jax.vmap(one)(basis)      # r and aux equal along the tangent axis
+            return r[0], dr, jax.tree_util.tree_map(lambda a: a[0], aux)
+        return f
+
+    def _fn(self, kind, keys, fit=()):
+        if (kind, keys, fit) not in self._jitted:
+            f = {"grad": lambda: jax.value_and_grad(self.objective, has_aux=True),
+                 "jacobian": lambda: self.jacobian_fn(fit),
+                 "loss": lambda: self.objective}[kind]()
+            self._jitted[(kind, keys, fit)] = jax.jit(f)
+        return self._jitted[(kind, keys, fit)]
+
+    def _run(self, kind, values, fit=()):
         # every differentiable key is an input (unset ones at their config values), so one
-        # compiled loss and one compiled gradient serve any subset of keys
+        # compiled loss and one compiled gradient serve any subset of keys (the Jacobian: one
+        # per tuple ``fit`` of differentiated keys)
         # host values: arrays committed to a device (e.g. restored by orbax) would recompile
         dt = np.dtype(self.dts.dtype)
         values = {k: np.asarray(values.get(k, v), dt) for k, v in self.base.items()}
-        f = self._fn(kind, tuple(sorted(values)))
+        f = self._fn(kind, tuple(sorted(values)), tuple(fit))
         pos, act = self.built.state.position, self.built.state.active
 
         def call(nbrs):
             out = f(values, nbrs)
-            fin = out[0][1][0] if kind == "grad" else out[1][0]
+            fin = {"grad": lambda: out[0][1][0], "jacobian": lambda: out[2][0],
+                   "loss": lambda: out[1][0]}[kind]()
             return out, fin
 
         m = self.built.model
@@ -231,6 +257,13 @@ class Problem:
         """(J, {key: dJ/dvalue} for the keys of ``values``, rows)."""
         (j, (_, rows)), g = self._run("grad", values)
         return float(j), {k: float(g[k]) for k in values}, rows
+
+    def jacobian(self, values):
+        """(J, r (K,), {key: dr/dvalue (K,)} for the keys of ``values``, rows)."""
+        keys = tuple(values)
+        r, dr, (_, rows) = self._run("jacobian", values, keys)
+        r = np.asarray(r)
+        return float(np.sum(r**2)), r, {k: np.asarray(dr[i]) for i, k in enumerate(keys)}, rows
 
     def courant_max(self, rows):
         """Largest u_max dt / l0 of a rollout on the fixed schedule (the config's courant is the
@@ -306,7 +339,7 @@ def problem(config) -> Problem:
     """The (cached) Problem of a resolved config; the fit's own settings (parameters, optimizer,
     step, iterations) do not change the problem, so they are left out of the cache key."""
     key = copy.deepcopy(config)
-    for k in ("parameters", "optimizer", "learning_rate", "iterations"):
+    for k in ("parameters", "optimizer", "learning_rate", "damping", "iterations"):
         key["calibration"][k] = DEFAULTS["calibration"][k]
     return _cached_problem(json.dumps(key, sort_keys=True))
 
@@ -404,12 +437,102 @@ def ac_pairs_max(rows):
     return int(np.max(np.asarray(rows["ac_pairs"])))
 
 
-def _make_optimizer(cal):
-    """Adam with a cosine decay of the step to 10% over calibration.iterations (the loss of a
-    particle rollout is rough on small scales; the decay lets the iterate settle)."""
-    import optax
-    n = max(int(cal["iterations"]), 1)
-    return optax.adam(optax.cosine_decay_schedule(float(cal["learning_rate"]), n, alpha=0.1))
+@dataclasses.dataclass
+class Evaluation:
+    """One evaluated iterate: J, {key: dJ/dvalue}, rows, and what the optimiser's update uses."""
+
+    loss: float
+    grad: Dict[str, float]
+    rows: dict
+    step: dict
+
+
+class Adam:
+    """Adam (optax) in the unbounded variables z with a cosine decay of the step to 10 % over
+    calibration.iterations (the decay lets the iterate settle); one gradient per iteration."""
+
+    def __init__(self, cal, prob, keys, bounds):
+        import optax
+        n = max(int(cal["iterations"]), 1)
+        self.opt = optax.adam(optax.cosine_decay_schedule(float(cal["learning_rate"]), n,
+                                                          alpha=0.1))
+        self.prob, self.keys, self.bounds = prob, keys, bounds
+
+    def init(self, z):
+        return self.opt.init(z)
+
+    def evaluate(self, z):
+        j, g, rows = self.prob.value_and_grad(_to_values(z, self.keys, self.bounds))
+        gz = np.asarray([g[k] for k in self.keys]) * _dvalue_dz(z, self.bounds)
+        return Evaluation(j, g, rows, {"gz": jnp.asarray(gz, z.dtype)})
+
+    def update(self, z, ev, state):
+        import optax
+        updates, state = self.opt.update(ev.step["gz"], state, z)
+        return optax.apply_updates(z, updates), state
+
+
+class LevenbergMarquardt:
+    """Levenberg-Marquardt on the residual vector r of J = sum r_k^2 (the loss is a least
+    squares; Nocedal & Wright 2006, sec. 10.3) in the unbounded variables z:
+    (Jz^T Jz + lambda diag(Jz^T Jz)) dz = -Jz^T r with Jz = dr/dz by forward mode
+    (``Problem.jacobian``).  Every iteration evaluates one trial; a trial that lowers J is
+    accepted (lambda x DOWN), else rejected (lambda x UP, a shorter step from the accepted
+    iterate).  A trial the rollout cannot complete counts as rejected (loss inf in the
+    history).  lambda starts at calibration.damping; no variable moves by more than
+    calibration.learning_rate per iteration (a trust radius in z, about Adam's step)."""
+
+    DOWN, UP = 0.3, 10.0
+
+    def __init__(self, cal, prob, keys, bounds):
+        self.damping = float(cal["damping"])
+        self.radius = float(cal["learning_rate"])
+        self.prob, self.keys, self.bounds = prob, keys, bounds
+
+    def init(self, z):
+        p = len(self.keys)
+        return {"z": z, "loss": jnp.asarray(np.inf, z.dtype), "jtj": jnp.zeros((p, p), z.dtype),
+                "jtr": jnp.zeros(p, z.dtype), "damping": jnp.asarray(self.damping, z.dtype)}
+
+    def evaluate(self, z):
+        values = _to_values(z, self.keys, self.bounds)
+        try:
+            j, r, dr, rows = self.prob.jacobian(values)
+        except ro.RolloutError:
+            nan = {k: math.nan for k in self.keys}
+            return Evaluation(math.inf, nan, None, {})
+        jac = np.stack([dr[k] for k in self.keys], axis=1)                  # (K, P) in values
+        g = {k: float(2.0 * dr[k] @ r) for k in self.keys}                # dJ/dvalue
+        jz = jac * _dvalue_dz(z, self.bounds)[None, :]
+        return Evaluation(j, g, rows, {"jtj": jz.T @ jz, "jtr": jz.T @ r})
+
+    def update(self, z, ev, state):
+        st = {k: np.asarray(v) for k, v in state.items()}
+        if ev.loss < st["loss"]:
+            lam = st["damping"] * (self.DOWN if np.isfinite(st["loss"]) else 1.0)
+            st.update(z=np.asarray(z), loss=ev.loss, jtj=ev.step["jtj"], jtr=ev.step["jtr"],
+                      damping=lam)
+        elif not np.isfinite(st["loss"]):
+            raise ro.RolloutError("calibration: the rollout at the initial parameters failed")
+        else:
+            st["damping"] = st["damping"] * self.UP
+        h = st["jtj"]
+        d = np.maximum(np.diag(h), 1e-6 * np.max(np.diag(h))) + np.finfo(h.dtype).tiny
+        dz = -np.linalg.solve(h + st["damping"] * np.diag(d), st["jtr"])
+        dz = dz * min(1.0, self.radius / max(np.max(np.abs(dz)), np.finfo(h.dtype).tiny))
+        st = {k: jnp.asarray(v, z.dtype) for k, v in st.items()}
+        return st["z"] + jnp.asarray(dz, z.dtype), st
+
+
+OPTIMIZER_CLASSES = {"adam": Adam, "levenberg_marquardt": LevenbergMarquardt}   # config.OPTIMIZERS
+
+
+def _to_values(z, keys, bounds):
+    return {k: b.value(z[i]) for i, (k, b) in enumerate(zip(keys, bounds))}
+
+
+def _dvalue_dz(z, bounds):
+    return np.asarray([float(jax.grad(b.value)(z[i])) for i, b in enumerate(bounds)])
 
 
 CALIBRATION_FILES = ("history.csv", "calibration.json", "config.yaml", "calibration.png",
@@ -442,24 +565,16 @@ def calibrate(cfg, out_dir, fresh=False, log=None, inputs=()) -> dict:
 
 
 def _fit(cfg, od, out_dir, prob, mngr, log):
-    import optax
     import orbax.checkpoint as ocp
     spec = parse_parameters(cfg, prob.built)
     keys = list(spec)
     bounds = [spec[k][1] for k in keys]
     cal = cfg["calibration"]
     n_iter = int(cal["iterations"])
-    opt = _make_optimizer(cal)
+    opt = OPTIMIZER_CLASSES[cal["optimizer"]](cal, prob, keys, bounds)
     out = od.path
     meta_path = out / "calibration_state.json"
     digest = _digest(cfg)
-
-    def to_values(z):
-        return {k: b.value(z[i]) for i, (k, b) in enumerate(zip(keys, bounds))}
-
-    def dvalue_dz(z):
-        return jnp.stack([jax.grad(b.value)(z[i]) for i, b in enumerate(bounds)])
-
     z = jnp.asarray([b.inverse(spec[k][0]) for k, b in zip(keys, bounds)], prob.dts.dtype)
     opt_state = opt.init(z)
     history = []
@@ -477,20 +592,19 @@ def _fit(cfg, od, out_dir, prob, mngr, log):
         history = [h for h in meta["history"] if h["iteration"] < step]
         start, resumed = step, step
     t0 = time.perf_counter()
-
+    rows = None
     for it in range(start, n_iter + 1):
-        values = to_values(z)
-        j, g, rows = prob.value_and_grad({k: v for k, v in values.items()})
-        gz = jnp.asarray([g[k] for k in keys], z.dtype) * dvalue_dz(z)
-        history.append({"iteration": it, "loss": j, **{k: float(values[k]) for k in keys},
-                        **{f"grad {k}": g[k] for k in keys}})
+        values = _to_values(z, keys, bounds)
+        ev = opt.evaluate(z)
+        rows = ev.rows if ev.rows is not None else rows
+        history.append({"iteration": it, "loss": ev.loss, **{k: float(values[k]) for k in keys},
+                        **{f"grad {k}": ev.grad[k] for k in keys}})
         if log is not None:
-            log(f"iteration {it:3d}  loss {j:.6g}  " + "  ".join(
+            log(f"iteration {it:3d}  loss {ev.loss:.6g}  " + "  ".join(
                 f"{k} = {float(values[k]):.5g}" for k in keys))
         if it == n_iter:
             break
-        updates, opt_state = opt.update(gz, opt_state, z)
-        z = optax.apply_updates(z, updates)
+        z, opt_state = opt.update(z, ev, opt_state)
         mngr.save(it + 1, args=ocp.args.StandardSave({"z": z, "opt_state": opt_state}))
         mngr.wait_until_finished()
         _atomic(meta_path, json.dumps({"config_digest": digest, "history": history}))
@@ -499,6 +613,7 @@ def _fit(cfg, od, out_dir, prob, mngr, log):
     _write_history(out / "history.csv", history, keys)
     init_vals = {k: spec[k][0] for k in keys}
     j0, rows0 = prob.loss(init_vals)
+    rows = rows0 if rows is None else rows
     result = _summary(cfg, prob, history, keys, init_vals, j0, rows, resumed, wall)
     _atomic(out / "calibration.json", json.dumps(result, indent=2))
     _atomic(out / "config.yaml", yaml.safe_dump(cfg, sort_keys=False))

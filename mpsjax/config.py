@@ -69,6 +69,7 @@ DEFAULTS = {
         "sound_speed": None,         # c_s [m/s]; None = 10 x the scene's velocity scale
         "distance_ratio": 0.99,      # the 0.99 l0 switch of eq. 18
         "switch_width": 0.0,         # ... blended over this many l0 (0 = the paper's switch)
+        "approach_width": 0.0,       # its v_n < 0 test blended over -v_n < this x c_s (0 = paper's)
     },
     "surface_tension": {             # effect 'surface_tension' (mpsjax/surface_tension.py)
         "curvature": "colour_fit",   # colour_fit | kernel_gradient (docs/two_phase.md)
@@ -99,8 +100,9 @@ DEFAULTS = {
         "truth": None,               # reference run: {setting key: value} of the twin run
         "parameters": None,          # {setting key: {initial, lower, upper}} to fit
         "probe": "p_centre",         # the probe whose time history is fitted
-        "optimizer": "adam",         # adam (cosine-decayed step)
+        "optimizer": "adam",         # adam (cosine-decayed step) | levenberg_marquardt
         "learning_rate": 0.1,        # adam step in the reparametrised (unbounded) variables
+        "damping": 1.0e-2,           # levenberg_marquardt: the initial damping lambda
         "iterations": 30,
         "chunk": None,               # steps per remat chunk; None = sqrt(steps)
     },
@@ -435,7 +437,7 @@ def validate(cfg: dict) -> None:
     _validate_rest(cfg)
 
 
-OPTIMIZERS = ("adam",)             # calibration.optimizer (mpsjax/calibration.py)
+OPTIMIZERS = ("adam", "levenberg_marquardt")   # calibration.optimizer (mpsjax/calibration.py)
 GAS_AXES = ("periodic", "wall", "outflow")    # gas.boundaries entries per axis (mpsjax/gas.py)
 GAS_SIDES = ("wall", "outflow", "inflow")      # ... and per side ([lower, upper])
 
@@ -519,6 +521,7 @@ def _tool_sections(cfg) -> None:
     cal = cfg["calibration"]
     _choice(cfg, "calibration.optimizer", OPTIMIZERS)
     _num(cfg, "calibration.learning_rate", 0, lo_open=True)
+    _num(cfg, "calibration.damping", 0, lo_open=True)
     _num(cfg, "calibration.iterations", 0, integer=True)
     _num(cfg, "calibration.chunk", 1, integer=True, allow_none=True)
     for k in ("reference", "probe"):
@@ -594,6 +597,7 @@ def _surface_section(cfg) -> None:
     _num(cfg, "pressure.density_relaxation", 0, 1)
     _num(cfg, "pressure.switch_width", 0, 1)
     _num(cfg, "anticlustering.switch_width", 0, 0.5)
+    _num(cfg, "anticlustering.approach_width", 0, 1)
     _num(cfg, "pressure.asymmetry_threshold", 0, 1, lo_open=True, hi_open=True)
     _num(cfg, "shifting.coefficient", 0, 100)
     _num(cfg, "shifting.max_shift", 0, 1, lo_open=True)

@@ -39,6 +39,13 @@ def ac_blend(model, pairs):
     return smoothstep((model.ac_distance_ratio * model.spacing - pairs.r) / w + 0.5)
 
 
+def ac_approach(model, params, vn):
+    """The blended v_n < 0 test of eq. 18 (anticlustering.approach_width = w):
+    smoothstep(-v_n / (w c_s)), so the pair's velocity change phi v_n is C2, not only C0, at
+    v_n = 0 (each pair crossing v_n = 0 put a kink into a calibration loss, docs/gradients.md)."""
+    return smoothstep(-vn / (model.ac_approach_width * params["sound_speed"]))
+
+
 def anticlustering(model, params, state, pairs, dt):
     """Anti-clustering artificial viscosity, eqs. 17-18.
 
@@ -58,6 +65,8 @@ def anticlustering(model, params, state, pairs, dt):
     g = params["alpha"] * vsig * jnp.abs(model.kernel.dw(pairs.r, model.re_n)) / model.lc_n.n0
     if model.ac_switch_width > 0:   # the 0.99 l0 switch blended (docs/method_notes.md)
         g = g * ac_blend(model, pairs)
+    if model.ac_approach_width > 0:
+        g = g * ac_approach(model, params, vn)
     phi = jnp.where(on, -0.5 * jnp.expm1(-2.0 * jnp.where(on, g, 0.0) * dt), 0.0)
     dv = jnp.sum((phi * vn)[..., None] * e, axis=1)
     return dv / dt

@@ -46,6 +46,7 @@ class Model:
     density_relaxation: float = 0.0  # gamma of the mixed source (0: the scheme's source alone)
     switch_width: float = 0.0       # GC det and ECS gamma switches blended (relative width)
     ac_switch_width: float = 0.0    # eq. 18's distance switch blended over this many l0
+    ac_approach_width: float = 0.0  # eq. 18's v_n < 0 switch blended over -v_n < this x c_s
     shifting_max: float = 0.2       # |dr| < shifting_max l0 (effect 'shifting')
     period: tuple = ()              # per axis a periodic box length or 0; () none (neighbors)
     curvature: str = "colour_fit"   # surface_tension.CURVATURES (effect 'surface_tension')
