@@ -28,6 +28,7 @@ import dataclasses
 import functools
 import hashlib
 import io
+import itertools
 import json
 import math
 import sys
@@ -339,7 +340,7 @@ def problem(config) -> Problem:
     """The (cached) Problem of a resolved config; the fit's own settings (parameters, optimizer,
     step, iterations) do not change the problem, so they are left out of the cache key."""
     key = copy.deepcopy(config)
-    for k in ("parameters", "optimizer", "learning_rate", "damping", "iterations"):
+    for k in ("parameters", "optimizer", "learning_rate", "damping", "grid", "iterations"):
         key["calibration"][k] = DEFAULTS["calibration"][k]
     return _cached_problem(json.dumps(key, sort_keys=True))
 
@@ -527,6 +528,34 @@ class LevenbergMarquardt:
 OPTIMIZER_CLASSES = {"adam": Adam, "levenberg_marquardt": LevenbergMarquardt}   # config.OPTIMIZERS
 
 
+def grid_start(prob, spec, n, dtype):
+    """calibration.grid = n > 0: J at the initial values and on the n^P grid of the midpoints
+    lo + (hi - lo)(i + 1/2)/n of each parameter's bounds; the optimiser starts at the lowest
+    (a coarse global stage: the loss of a rollout has local minima, docs/gradients.md).
+    Returns (z of the start, [{key: value, ..., "loss": J}, ...]); n = 0: the initial values."""
+    keys = list(spec)
+    points = [{k: spec[k][0] for k in keys}]
+    for k in keys if n else ():
+        if spec[k][1].lower is None or spec[k][1].upper is None:
+            raise ConfigError(f"calibration.grid: parameter {k} needs both a lower and an upper "
+                              "bound")
+    if n:
+        axes = [[b.lower + (b.upper - b.lower) * (i + 0.5) / n for i in range(n)]
+                for _, b in (spec[k] for k in keys)]
+        points += [dict(zip(keys, v)) for v in itertools.product(*axes)]
+    grid = [{**p, "loss": _loss_or_inf(prob, p)} for p in points] if n else []
+    best = min(grid, key=lambda g: g["loss"]) if n else points[0]
+    return jnp.asarray([spec[k][1].inverse(best[k]) for k in keys], dtype), grid
+
+
+def _loss_or_inf(prob, values):
+    """J, or inf where the rollout cannot complete (RolloutError): a point to avoid."""
+    try:
+        return prob.loss(values)[0]
+    except ro.RolloutError:
+        return math.inf
+
+
 def _to_values(z, keys, bounds):
     return {k: b.value(z[i]) for i, (k, b) in enumerate(zip(keys, bounds))}
 
@@ -578,7 +607,7 @@ def _fit(cfg, od, out_dir, prob, mngr, log):
     z = jnp.asarray([b.inverse(spec[k][0]) for k, b in zip(keys, bounds)], prob.dts.dtype)
     opt_state = opt.init(z)
     history = []
-    start, resumed = 0, None
+    start, resumed, grid = 0, None, []
     if mngr.latest_step() is not None:
         meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
         if meta.get("config_digest") != digest:
@@ -590,8 +619,10 @@ def _fit(cfg, od, out_dir, prob, mngr, log):
         z, opt_state = jax.tree_util.tree_map(lambda a: jnp.asarray(np.asarray(a)),
                                               (restored["z"], restored["opt_state"]))
         history = [h for h in meta["history"] if h["iteration"] < step]
-        start, resumed = step, step
+        start, resumed, grid = step, step, meta.get("grid", [])
     t0 = time.perf_counter()
+    if start == 0:
+        z, grid = grid_start(prob, spec, int(cal["grid"]), z.dtype)
     rows = None
     for it in range(start, n_iter + 1):
         values = _to_values(z, keys, bounds)
@@ -607,7 +638,8 @@ def _fit(cfg, od, out_dir, prob, mngr, log):
         z, opt_state = opt.update(z, ev, opt_state)
         mngr.save(it + 1, args=ocp.args.StandardSave({"z": z, "opt_state": opt_state}))
         mngr.wait_until_finished()
-        _atomic(meta_path, json.dumps({"config_digest": digest, "history": history}))
+        _atomic(meta_path, json.dumps({"config_digest": digest, "history": history,
+                                       "grid": grid}))
         od.record(meta_path.name)
     wall = time.perf_counter() - t0
     _write_history(out / "history.csv", history, keys)
@@ -615,6 +647,7 @@ def _fit(cfg, od, out_dir, prob, mngr, log):
     j0, rows0 = prob.loss(init_vals)
     rows = rows0 if rows is None else rows
     result = _summary(cfg, prob, history, keys, init_vals, j0, rows, resumed, wall)
+    result["grid"] = grid
     _atomic(out / "calibration.json", json.dumps(result, indent=2))
     _atomic(out / "config.yaml", yaml.safe_dump(cfg, sort_keys=False))
     _plot(out / "calibration.png", prob, history, keys, rows0, rows)

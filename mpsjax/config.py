@@ -103,6 +103,7 @@ DEFAULTS = {
         "optimizer": "adam",         # adam (cosine-decayed step) | levenberg_marquardt
         "learning_rate": 0.1,        # adam step in the reparametrised (unbounded) variables
         "damping": 1.0e-2,           # levenberg_marquardt: the initial damping lambda
+        "grid": 0,                   # > 0: start at the best of an n^P grid in the bounds
         "iterations": 30,
         "chunk": None,               # steps per remat chunk; None = sqrt(steps)
     },
@@ -522,6 +523,7 @@ def _tool_sections(cfg) -> None:
     _choice(cfg, "calibration.optimizer", OPTIMIZERS)
     _num(cfg, "calibration.learning_rate", 0, lo_open=True)
     _num(cfg, "calibration.damping", 0, lo_open=True)
+    _num(cfg, "calibration.grid", 0, 20, integer=True)
     _num(cfg, "calibration.iterations", 0, integer=True)
     _num(cfg, "calibration.chunk", 1, integer=True, allow_none=True)
     for k in ("reference", "probe"):

@@ -1,3 +1,6 @@
+import dataclasses
+
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -60,3 +63,28 @@ def test_only_approaching_close_pairs_interact(rng):
     st = st.replace(velocity=jnp.asarray([[1.0, 0.0], [-1.0, 0.0]]))
     a = np.asarray(anticlustering(m, params, st, pp, 1e-3))
     assert a[0, 0] < 0 < a[1, 0] and a[0, 1] == 0
+
+
+def test_blended_approach_test_makes_the_force_smooth_at_zero_normal_velocity(rng):
+    """anticlustering.approach_width: the pair's velocity change phi v_n has a kink at v_n = 0
+    with the paper's v_n < 0 test (slope phi_0 on the approaching side, 0 on the other) and is
+    C1 with the blended one; far from v_n = 0 the blend leaves eq. 18 unchanged."""
+    m, _, _ = _setup(rng, 2, "BK", jitter=0.0)
+    params = make_params(1000.0, 0.0, np.zeros(2), 3.0, 2.0, 1.0, jnp.float64)   # c_s = 1 m/s
+    x = np.array([[0.0, 0.0], [0.5, 0.0]])
+    nb = neighbors.allocate(x, np.ones(2, bool), 2.1, 0.0)
+    s0 = make_state(x, np.zeros((2, 2)), np.zeros(2), jnp.float64)
+    pairs = op.pairs(s0.position, nb.idx, s0.active, 100.0)
+
+    def accel(model, vn):          # particle 1's acceleration along the line of centres
+        st = s0.replace(velocity=jnp.stack([jnp.zeros(2), jnp.stack([vn, jnp.zeros(())])]))
+        return anticlustering(model, params, st, pairs, 1e-3)[1, 0]
+
+    blended = dataclasses.replace(m, ac_approach_width=0.1)
+    grad = jax.jit(jax.vmap(jax.grad(accel, argnums=1), in_axes=(None, 0)), static_argnums=0)
+    slope = {k: np.asarray(grad(mm, jnp.asarray([-1e-6, 1e-6])))
+             for k, mm in (("paper", m), ("blended", blended))}
+    assert abs(slope["paper"][0]) > 1 and slope["paper"][1] == 0      # the kink
+    assert abs(slope["blended"][0] - slope["blended"][1]) < 1e-6 * abs(slope["paper"][0])
+    # an approach faster than the blend (-v_n > 0.1 c_s) is damped exactly as eq. 18
+    assert float(accel(blended, -0.5)) == pytest.approx(float(accel(m, -0.5)), rel=1e-14)

@@ -5,6 +5,7 @@ the same problem as tests/test_gradients.py)."""
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import mpsjax
@@ -100,3 +101,56 @@ def test_bad_calibration_settings_are_one_line_errors(setting, message, tmp_path
     rc = main(["calibrate", CONFIG, "--out", str(tmp_path), "--quiet", *sets(*TINY, setting)])
     err = capsys.readouterr().err.strip()
     assert rc == 2 and len(err.splitlines()) == 1 and message in err, err
+
+
+class _Rosenbrock:
+    """A stand-in for calibration.Problem with the least squares r = (10 (b - a^2), 1 - a):
+    J = sum r^2 has its minimum 0 at (1, 1) at the end of a curved valley."""
+
+    calls = 0
+
+    def jacobian(self, values):
+        a, b = float(values["a"]), float(values["b"])
+        self.calls += 1
+        r = np.array([10.0 * (b - a * a), 1.0 - a])
+        return float(r @ r), r, {"a": np.array([-20.0 * a, -1.0]), "b": np.array([10.0, 0.0])}, {}
+
+    def loss(self, values):
+        return self.jacobian(values)[0], {}
+
+
+def test_levenberg_marquardt_follows_a_curved_valley_with_a_trust_radius():
+    """calibration.optimizer: levenberg_marquardt on a least squares whose Gauss-Newton step
+    overshoots: the loss of the accepted iterates never rises, no unbounded variable moves by
+    more than learning_rate per iteration, and it reaches the minimum."""
+    prob = _Rosenbrock()
+    bounds = [cal.Bound(None, None, 1.0)] * 2
+    lm = cal.LevenbergMarquardt({"damping": 1e-2, "learning_rate": 0.5}, prob, ["a", "b"], bounds)
+    z = np.array([-1.2, 1.0])
+    state, accepted, rejected = lm.init(z), [], 0
+    for _ in range(60):
+        ev = lm.evaluate(z)
+        best = float(state["loss"])
+        z_new, state = lm.update(z, ev, state)
+        if ev.loss < best:
+            accepted.append(ev.loss)
+        else:
+            rejected += 1
+        assert np.max(np.abs(np.asarray(z_new) - np.asarray(state["z"]))) <= 0.5 + 1e-12
+        z = z_new
+    assert accepted == sorted(accepted, reverse=True) and rejected > 0
+    assert float(state["loss"]) < 1e-12 and np.allclose(np.asarray(state["z"]), 1.0, atol=1e-6)
+
+
+def test_grid_stage_starts_the_fit_at_the_lowest_grid_point():
+    """calibration.grid = n: J at the initial values and at the n^P midpoints of the bounds;
+    the fit starts at the lowest (here the grid point nearest the minimum (1, 1))."""
+    spec = {"a": (-1.2, cal.Bound(-2.0, 2.0, 1.0)), "b": (1.0, cal.Bound(-2.0, 2.0, 1.0))}
+    z, grid = cal.grid_start(_Rosenbrock(), spec, 4, np.float64)
+    assert len(grid) == 1 + 16 and grid[0]["a"] == -1.2
+    assert sorted({g["a"] for g in grid[1:]}) == [-1.5, -0.5, 0.5, 1.5]
+    best = min(grid, key=lambda g: g["loss"])
+    assert (best["a"], best["b"]) == (0.5, 0.5)
+    assert [b.value(zi) for zi, (_, b) in zip(z, spec.values())] == pytest.approx([0.5, 0.5])
+    with pytest.raises(mpsjax.ConfigError, match="calibration.grid: parameter a needs both"):
+        cal.grid_start(_Rosenbrock(), {"a": (1.0, cal.Bound(0.0, None, 1.0))}, 3, np.float64)

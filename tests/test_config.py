@@ -54,6 +54,8 @@ def _mpsjax(*args, cwd=None):
     (["--set", "neighbors.backend=octree"], "neighbors.backend"),
     (["--set", "particles"], "--set particles"),
     (["--set", "fluid=1"], "fluid"),
+    (["--set", "anticlustering.approach_width=-0.1"], "anticlustering.approach_width"),
+    (["--set", "calibration.damping=0"], "calibration.damping"),
 ])
 def test_bad_settings_exit_2_naming_the_key(tmp_path, args, key):
     r = _mpsjax("check", "configs/swirl2d.yaml", *args)
