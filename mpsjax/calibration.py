@@ -17,6 +17,10 @@ References (``calibration.reference``):
   ``vof:<name>``  a shipped VOF reference (``mpsjax.references.load(name).pressure_centre``,
                   rows (t, p)), for the probe ``p_centre``.
 
+Optimisers (``calibration.optimizer``): ``adam`` (reverse-mode gradients) or
+``levenberg_marquardt`` (forward-mode Jacobian of the residual vector, J = sum r_k^2), after an
+optional coarse grid stage (``calibration.grid``).
+
 Python: ``loss_and_grad(config, {key: value}) -> (loss, {key: dloss/dvalue})``; ``loss(config,
 values)``; ``calibrate(config, out_dir)``.
 """
