@@ -32,6 +32,7 @@ calibration:
   parameters:                         # a poor start: against the VOF the loss is lowest at weak AC
     anticlustering.alpha: {initial: 10.0, lower: 0.0, upper: 12.0}
     anticlustering.beta: {initial: 10.0, lower: 0.0, upper: 12.0}
-  optimizer: adam
-  learning_rate: 0.4
-  iterations: 40
+  optimizer: levenberg_marquardt      # after a 12 x 12 grid in the bounds: the loss has local
+  grid: 12                            #   minima (docs/gradients.md); adam: learning_rate 0.4,
+  learning_rate: 1.0                  #   40 iterations reached 99x on the twin from (10, 10)
+  iterations: 10                      # LM: at most 1.0 in the unbounded variables per iteration

@@ -286,7 +286,8 @@ def check_size(cfg):
                            cfg["limits"]["max_memory_gb"],
                            f"the rollout of ~{est.steps} steps of {est.particles} particles",
                            "calibration.chunk")
-    work = (cal["iterations"] + 2) * est.steps
+    grid = cal["grid"] ** len(cal["parameters"]) if cal["grid"] and cal["parameters"] else 0
+    work = (cal["iterations"] + 2 + grid) * est.steps
     if work > resources.WARN_STEPS or work * est.particles > resources.WARN_PARTICLE_STEPS:
         warnings.warn(f"calibration.iterations: a long fit: {cal['iterations']} iterations x "
                       f"~{est.steps} steps of {est.particles} particles", SizeWarning, stacklevel=2)

@@ -16,7 +16,9 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIG = str(ROOT / "configs" / "calibrate_swirl2d.yaml")
 TINY = ["particles.spacing=0.1", "time.t_end=0.1", "pressure.tolerance=1.0e-12",
         "calibration.reference=run"]  # the twin run (alpha = 3, beta = 2) of the config
-ITER = ["calibration.iterations=24"]
+# Adam, as measured in docs/gradients.md (the config ships grid + levenberg_marquardt)
+ITER = ["calibration.iterations=24", "calibration.optimizer=adam", "calibration.grid=0",
+        "calibration.learning_rate=0.4"]
 
 
 def start(alpha, beta):
