@@ -55,6 +55,18 @@ def test_gradients_match_central_differences():
         assert abs(grads[key] - fd) <= 1e-4 * abs(fd), (key, grads[key], fd)
 
 
+def test_forward_mode_jacobian_gives_the_reverse_mode_gradient():
+    """Problem.jacobian (levenberg_marquardt's dr/dtheta, vmapped jvp): J = sum r^2 and
+    2 (dr/dtheta)^T r equal value_and_grad's J and gradient."""
+    p = cal.problem(tiny_config())
+    values = {k: POINT[k] for k in ("anticlustering.alpha", "anticlustering.beta")}
+    j, g, _ = p.value_and_grad(values)
+    jj, r, dr, _ = p.jacobian(values)
+    assert r.shape == (p.steps,) and jj == pytest.approx(j, rel=1e-12)
+    for k in values:
+        assert g[k] != 0 and 2 * float(dr[k] @ r) == pytest.approx(g[k], rel=1e-9), k
+
+
 def test_only_the_requested_gradients_are_returned_and_bad_keys_are_named():
     cfg = tiny_config()
     _, g = cal.loss_and_grad(cfg, {"anticlustering.alpha": 2.0})
