@@ -6,7 +6,7 @@
   scan  21 values of alpha over +-1e-3 (relative): the largest deviation / J from polynomial
         fits of degree 2, 3 and 4 (a smooth loss leaves the degree-2 fit by its cubic term, a
         jump leaves every fit), and the switches that changed between neighbouring values
-        (CG iteration counts, neighbour-list rebuilds).
+        (CG iteration counts, neighbour-list rebuilds); each scan is kept in /tmp/scan_A_B.npz.
 Usage: python scripts/gradient_checks.py fd|scan [--point A,B ...] [--set key=value ...]
 """
 import argparse
