@@ -15,6 +15,7 @@ anticlustering:
   beta: 2.0
   sound_speed: 1.0                    # small c_s: the AC damping is not saturated, so beta matters
   switch_width: 0.1                   # eq. 18's switch blended: a loss smooth in alpha, beta
+  approach_width: 0.1                 # and its v_n < 0 test (each crossing was a kink in J)
 pressure:
   surface_detection: asymmetry        # the smooth, robust free surface (docs/method_notes.md):
   surface_width: 0.25                 #   asymmetry detection, smooth Dirichlet band,
@@ -31,6 +32,7 @@ calibration:
   parameters:                         # a poor start: against the VOF the loss is lowest at weak AC
     anticlustering.alpha: {initial: 10.0, lower: 0.0, upper: 12.0}
     anticlustering.beta: {initial: 10.0, lower: 0.0, upper: 12.0}
-  optimizer: adam
-  learning_rate: 0.4
-  iterations: 40
+  optimizer: levenberg_marquardt      # after a 12 x 12 grid in the bounds: the loss has local
+  grid: 12                            #   minima (docs/gradients.md); adam: learning_rate 0.4,
+  learning_rate: 1.0                  #   40 iterations reached 99x on the twin from (10, 10)
+  iterations: 10                      # LM: at most 1.0 in the unbounded variables per iteration
