@@ -22,7 +22,7 @@ CONFIG = ROOT / "configs" / "dambreak2d.yaml"
 # (T, z/a) as tabulated in PySPH, pysph/examples/db_exp_data.py (mm_data_2), first four points
 MARTIN_MOYCE = [(0.832, 1.217), (1.219, 1.474), (1.997, 2.292), (2.547, 2.995)]
 TOLERANCE = 0.10      # issue 13: within 10 %
-T_END = 2.6           # run a little past the last point
+T_END = 2.6           # compare up to a little past the last point
 
 # the points the shipped physics does not meet yet (an expected failure, kept strict: the test
 # fails once one of them comes within 10 %, so that it is taken off this list).  Measured with
@@ -51,17 +51,23 @@ def test_shipped_geometry_is_their_n2_2_column():
 
 @pytest.mark.heavy
 def test_surge_front_against_martin_moyce():
-    """The shipped dambreak2d to T = 2.6: z/a within 10 % of the experiment at its four points
-    (one test, so that the run is made once also under pytest-xdist).  The probe starts at the
-    column's face x = a and the surge stays off the far wall (the tank is long enough)."""
-    a, g, _, _ = _scales(mpsjax.load_config(CONFIG))
+    """The shipped dambreak2d (to its t_end, 0.5 s, T = 5): up to T = 2.6 z/a within 10 % of the
+    experiment at its four points (one test, so that the run is made once also under
+    pytest-xdist); the probe starts at the column's face x = a and the surge stays off the far
+    wall until then (the tank is long enough).  The same run is the float64 case of
+    tests/test_physics.py's stability suite: it completes past the impact on the far wall
+    (x = 0.8 m) with |p| below 2e5 Pa (about 50 rho g H)."""
+    cfg = mpsjax.load_config(CONFIG)
+    a, g, _, length = _scales(cfg)
     scale = np.sqrt(2 * g / a)                # Martin & Moyce (1952): T = t sqrt(2 g / a)
-    cfg = mpsjax.load_config(CONFIG, overrides=[f"time.t_end={T_END / scale}"])
     b = mpsjax.build(cfg)
     r = mpsjax.simulate(b)
     assert r.status == "completed", r.reason
-    l0, length = b.model.spacing, _scales(cfg)[3]
+    assert r.max_abs_pressure < 2e5 and r.rows["front"].max() > 0.79   # stability, impact
+    l0 = b.model.spacing
     T, front = np.asarray(r.rows["time"]) * scale, np.asarray(r.rows["front"])
+    early = T <= T_END
+    T, front = T[early], front[early]
     assert front[0] == pytest.approx(a, abs=0.1 * l0)
     assert front.max() < length - 2 * l0
     assert T[-1] >= MARTIN_MOYCE[-1][0]

@@ -106,10 +106,14 @@ STABILITY = [
 ]
 
 
+# the float64 dam break's stability is asserted on tests/test_dambreak.py's run (the same run)
+CASES = [(*case, precision) for case in STABILITY for precision in ("float64", "float32")
+         if (case[0], precision) != ("dambreak2d", "float64")]
+
+
 @heavy
-@pytest.mark.parametrize("precision", ["float64", "float32"])
-@pytest.mark.parametrize("scene,overrides,p_bound,n_bounds", STABILITY,
-                         ids=[s[0] for s in STABILITY])
+@pytest.mark.parametrize("scene,overrides,p_bound,n_bounds,precision", CASES,
+                         ids=[f"{c[0]}-{c[-1]}" for c in CASES])
 def test_stability_suite(scene, overrides, p_bound, n_bounds, precision):
     b, r = run(scene, *overrides, f"precision={precision}")
     assert r.status == "completed", r.reason
