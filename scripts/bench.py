@@ -3,7 +3,7 @@
 particle-steps/s, CG iterations per step, compile time and peak memory.  Each case runs in its
 own process (clean peak RSS).  Prints a markdown table; targets in docs/benchmarks.md.
 
-    .venv/bin/python scripts/bench.py [--quick] [--paper]
+    .venv/bin/python scripts/bench.py [--quick] [--paper] [--repeat N]
     .venv/bin/python scripts/bench.py --scaling [--sizes 0.05,0.025,0.0125] [--set key=value ...]
                                       [--preconditioner jacobi,two_level,auto]
 
@@ -15,6 +15,8 @@ largest / smallest size.
 
 --paper runs every case a second time, alternated, with the paper's free surface and switches
 (mpsjax.surface.PAPER_SETTINGS, no 'shifting' or 'collision') and adds the ms/step ratio of the two.
+--repeat N makes N alternated rounds and reports each case's fastest (one short run per case is
+noisy by up to 1.5x on this machine).
 """
 import argparse
 import json
@@ -106,6 +108,8 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="shorter runs")
     ap.add_argument("--paper", action="store_true", help="also the paper's free surface, alternated")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="rounds over the cases (alternated); each row is its fastest round")
     ap.add_argument("--scaling", action="store_true", help="swirl3d at three sizes (issue 15)")
     ap.add_argument("--sizes", default=",".join(str(l0) for l0, _ in SCALING),
                     help="--scaling: comma-separated spacings l0")
@@ -118,16 +122,20 @@ def main():
         pcs = args.preconditioner.split(",") if args.preconditioner else [None]
         scaling(root, [float(v) for v in args.sizes.split(",")], args.set, pcs)
         return
-    rows = []
-    for scene, ov in CASES:
-        if args.quick:
-            ov = [o if not o.startswith("time.t_end") else "time.t_end=0.02" for o in ov]
-        for variant in (["default", "paper"] if args.paper else ["default"]):
-            s = _child(root, scene, variant, ov)
-            if s is None:
-                continue
-            s["variant"] = variant
-            rows.append(s)
+    best = {}   # (scene, variant) -> the summary of its fastest repeat
+    for _ in range(args.repeat):
+        for scene, ov in CASES:
+            if args.quick:
+                ov = [o if not o.startswith("time.t_end") else "time.t_end=0.02" for o in ov]
+            for variant in (["default", "paper"] if args.paper else ["default"]):
+                s = _child(root, scene, variant, ov)
+                if s is None:
+                    continue
+                s["variant"] = variant
+                old = best.get((scene, variant))
+                if old is None or s["wall_time_s"] < old["wall_time_s"]:
+                    best[(scene, variant)] = s
+    rows = list(best.values())
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, {platform.platform()}, "
           f"jax {rows[0]['jax_version'] if rows else '?'}, device {rows[0]['device'] if rows else '?'}")
     print()
