@@ -11,7 +11,7 @@ reporting r_neck, n_droplets, n_satellites and the volume change.  Prints tables
     python scripts/rayleigh_plateau.py --spacing 6.25e-5            # a/4 (minutes)
     python scripts/rayleigh_plateau.py --spacing 3.125e-5 --ka 0.5 0.7 0.9 1.2 --pinch
     python scripts/rayleigh_plateau.py --curvature 6.25e-5 3.125e-5   # the initial curvature only
-    python scripts/rayleigh_plateau.py --set surface_tension.curvature=corrected   # another model
+    python scripts/rayleigh_plateau.py --set surface_tension.curvature=colour_fit  # another model
 """
 from __future__ import annotations
 
@@ -101,7 +101,7 @@ def main():
     ap.add_argument("--curvature", type=float, nargs="*", default=None,
                     help="only the initial column's curvature at these spacings")
     ap.add_argument("--set", nargs="*", default=[],
-                    help="config overrides key=value (e.g. surface_tension.curvature=corrected)")
+                    help="config overrides key=value (e.g. surface_tension.curvature=colour_fit)")
     a = ap.parse_args()
     if a.curvature:
         return curvature_response(a.curvature, a.ka, a.set)
