@@ -52,10 +52,10 @@ def _source(model, state, p0, p1, u_star, n_star, dt):
     return src
 
 
-def _solve(model, params, state, p1, pm, x_star, rhs, surface, s_ind, unknown):
+def _solve(model, params, state, p1, pm, x_star, rhs, surface, margin, s_ind, unknown):
     """The PPE at r*: hard (p = 0 rows removed) or smooth (every pressure carrier unknown, the
     Dirichlet weight s_ind as a diagonal penalty, pressure.surface_penalty); Laplace pressure on
-    the surface with 'surface_tension'."""
+    the surface with 'surface_tension' (its curvature band from the step's ``margin``)."""
     a = op.laplacian_coefficients(model.scheme.laplacian, p1, model.kernel, model.re_lap,
                                   model.lc_lap, pm)
     penalty = None
@@ -68,7 +68,7 @@ def _solve(model, params, state, p1, pm, x_star, rhs, surface, s_ind, unknown):
                                        model.coarse_degree)
     known = None
     if "surface_tension" in model.effects:   # Laplace pressure on the free surface
-        known = laplace_pressure(model, params, state, p1, surface)
+        known = laplace_pressure(model, params, state, p1, surface, margin)
     tol = control(params, model, "tolerance")      # traced when the driver runs it
     p, info = pressure.solve(a, p1.j, unknown, rhs, state.pressure, tol,
                              model.cg_max_iterations, coarse, known, penalty)
@@ -124,7 +124,8 @@ def make_step(model: Model):
         unknown = carries_p if model.surface_width > 0 else carries_p & ~surface
         src = _source(model, state, p0, p1, u_star, n_star, dt)
         rhs = jnp.where(unknown, rho / dt * src, 0.0)
-        p, info = _solve(model, params, state, p1, pm, x_star, rhs, surface, s_ind, unknown)
+        p, info = _solve(model, params, state, p1, pm, x_star, rhs, surface, margin, s_ind,
+                         unknown)
 
         # 3. pressure correction, then position corrections (particle shifting) on pairs at r*
         corr = None

@@ -75,13 +75,16 @@ def normals(model, pairs, fluid, method="colour_fit"):
     return jnp.where(ok[:, None], -g / gabs[:, None], 0.0), w
 
 
-def band_weight(model, pairs, band):
+def band_weight(model, pairs, band, margin=None):
     """s_i in [0, 1] of the free-surface particles ``band`` (0 elsewhere): 1 with
     ``model.curvature_band`` = 0, else the smooth indicator S(m_i/width) of the free-surface
-    margin m_i (mpsjax.surface; m = 0 where a particle enters the surface)."""
+    margin m_i (mpsjax.surface; m = 0 where a particle enters the surface): ``margin`` where the
+    caller has it (the step), else computed on ``pairs``."""
     if model.curvature_band == 0:
         return band.astype(pairs.r.dtype)
-    m = fs.margin(model, pairs, op.number_density(pairs, model.kernel, model.re_n), pairs.valid)
+    m = margin
+    if m is None:
+        m = fs.margin(model, pairs, op.number_density(pairs, model.kernel, model.re_n), pairs.valid)
     return jnp.where(band, fs.indicator(m, model.curvature_band), 0.0)
 
 
@@ -114,14 +117,15 @@ def _divergence(model, pairs, nhat, band, w, tensor, s):
     return jnp.where(regular, full, scalar), ok
 
 
-def curvature(model, pairs, fluid, surface, method=None):
+def curvature(model, pairs, fluid, surface, method=None, margin=None):
     """kappa_i on the free-surface fluid particles (0 elsewhere), module docstring; ``method``
-    one of ``CURVATURES`` (default: the model's ``curvature``)."""
+    one of ``CURVATURES`` (default: the model's ``curvature``); ``margin``: the free-surface
+    margin on ``pairs`` if the caller has it (``band_weight``)."""
     method = method or model.curvature
     d, l0 = model.dim, model.spacing
     band = fluid & surface
     nhat, w = normals(model, pairs, fluid, method)
-    s = band_weight(model, pairs, band)
+    s = band_weight(model, pairs, band, margin)
     kappa, ok = _divergence(model, pairs, nhat, band, w, method == "kernel_gradient", s)
     w_self = model.kernel.w(jnp.asarray(l0, w.dtype), model.re_n) * s
     for _ in range(SMOOTHING):
@@ -135,12 +139,13 @@ def curvature(model, pairs, fluid, surface, method=None):
     return jnp.clip(kappa, -1.0 / l0, 1.0 / l0)
 
 
-def laplace_pressure(model, params, state, pairs, surface):
+def laplace_pressure(model, params, state, pairs, surface, margin=None):
     """Dirichlet values of the PPE: sigma kappa on free-surface fluid particles, 0 elsewhere
-    (``pairs`` at the positions the PPE is solved at)."""
+    (``pairs`` at the positions the PPE is solved at; ``margin`` the step's free-surface margin
+    on them, so the curvature band does not compute it again)."""
     if "surface_tension" not in params:
         raise ValueError("effect 'surface_tension' needs params['surface_tension'] "
                          "(config key fluid.surface_tension; model.make_params(surface_tension=))")
     fluid = state.active & (state.kind == FLUID)
-    kappa = curvature(model, pairs, fluid, surface)
+    kappa = curvature(model, pairs, fluid, surface, margin=margin)
     return jnp.where(fluid & surface, params["surface_tension"] * kappa, 0.0)
