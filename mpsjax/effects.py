@@ -6,6 +6,7 @@ exactly the listed ones, so an effect a scene does not ask for is not in the tra
 """
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from . import operators as op
@@ -78,7 +79,7 @@ def normal_exchange(phi, vn, e):
     return jnp.sum((phi * vn)[..., None] * e, axis=1)
 
 
-def collision(model, params, state, pairs, surface, correction, dt):
+def collision(model, params, state, pairs, surface, correction, dt, position_star):
     """Collision model of Koshizuka, Nobe & Oka (1998, Int. J. Numer. Meth. Fluids 26, 751) as in
     Lee et al. (2011, Comput. Methods Appl. Mech. Engrg. 200, 1113), a position
     correction after the step: a pair closer than distance_ratio * l0 at r^{n+1} and approaching
@@ -87,7 +88,20 @@ def collision(model, params, state, pairs, surface, correction, dt):
       m_j/(m_i + m_j) = 1/2 (fluid j), 1 (wall or dummy j: fixed),
       dr_i = dt du_i.
     Stops a pair from closing further whatever pushed it (the projection included: eqs. 17-18 act
-    before it); docs/method_notes.md."""
+    before it); docs/method_notes.md.  ``pairs`` are the step's pairs at r* (``position_star``):
+    a pair is at least r*_ij - |d_i| - |d_j| apart at r^{n+1} (d = r^{n+1} - r*, the triangle
+    inequality), so a step in which no pair comes within reach of distance_ratio * l0 by that
+    bound skips the pair pass at r^{n+1} (``lax.cond``: the same result; most steps)."""
+    reach = model.collision_ratio * model.spacing
+    d2 = jnp.sum((state.position - position_star) ** 2, axis=-1)
+    moved = jnp.sqrt(jnp.max(jnp.where(state.active, d2, 0.0)))
+    near = jnp.min(pairs.r) < (1.0 + 1e-3) * (reach + 2.0 * moved)   # 1e-3: rounding
+    return jax.lax.cond(near, lambda s: _collide(model, s, pairs, dt),
+                        lambda s: (s.position, s.velocity), state)
+
+
+def _collide(model, state, pairs, dt):
+    """``collision``'s pair pass on the positions of ``state`` (r^{n+1})."""
     fluid = state.active & (state.kind == FLUID)
     x, u, n = state.position, state.velocity, state.position.shape[0]
     at = op.pairs(x, jnp.where(pairs.valid, pairs.j, n), state.active, model.far, model.period)
@@ -106,7 +120,7 @@ EFFECTS = {
     "anticlustering": anticlustering,
 }
 # Position corrections after the step: f(model, params, state at r^{n+1}, pairs at r*, surface
-# indicator, GC matrix or None, dt) -> (position, velocity)
+# indicator, GC matrix or None, dt, r*) -> (position, velocity)
 CORRECTIONS = {
     "shifting": shifting.shift,
     "collision": collision,

@@ -287,6 +287,19 @@ def surface_penalty(a, s, eps=1e-6):
     return jnp.sum(a, axis=1) * s / (1.0 - s + eps)
 
 
+def warm_start(a, penalty, x0, known=None):
+    """The smooth surface's start: each row's previous pressure x0 weighed against its own
+    Dirichlet value by the shares of its diagonal, (a_ii x0_i + kappa_i p_s,i)/(a_ii + kappa_i)
+    = (1 - s_i) x0_i + s_i p_s,i to O(eps) (``surface_penalty``).  A particle that has just
+    entered the surface (kappa ~ a_ii/eps) otherwise starts CG from a residual kappa x0 ~ 1e6 a_ii
+    x0: on the elliptical drop ||b - A x0|| / ||b|| was 8e4 (docs/method_notes.md)."""
+    diag = jnp.sum(a, axis=1)
+    total = diag + penalty
+    ok = total > 0
+    target = diag * x0 + (0.0 if known is None else penalty * known)
+    return jnp.where(ok, target / jnp.where(ok, total, 1.0), x0)
+
+
 def solve(a, j, unknown, rhs, x0, tol, maxiter, coarse=None, known=None, penalty=None):
     """Solve A p = rhs (rhs already zero off the unknown rows) by PCG; gradients by the implicit
     function theorem (custom_linear_solve: the backward pass is one more CG solve).
@@ -298,6 +311,7 @@ def solve(a, j, unknown, rhs, x0, tol, maxiter, coarse=None, known=None, penalty
     ``penalty``: None, or the diagonal kappa of ``surface_penalty`` (the smooth surface: every
     pressure-carrying particle is unknown; ``known`` then enters as kappa p_s on the rhs)."""
     if penalty is not None:
+        x0 = warm_start(a, penalty, x0, known)
         if known is not None:
             rhs = rhs + jnp.where(unknown, penalty * known, 0.0)
         known = None

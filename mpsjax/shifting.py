@@ -42,10 +42,11 @@ def displacement(model, params, velocity, pairs, surface, dt):
     return dr / jnp.sqrt(1.0 + jnp.sum(dr * dr, axis=-1) / cap ** 2)[:, None]
 
 
-def shift(model, params, state, pairs, surface, correction, dt):
+def shift(model, params, state, pairs, surface, correction, dt, position_star=None):
     """The 'shifting' position correction: (position, velocity) after the shift of the fluid
     particles, the velocity Taylor-corrected with the step's gradient model (eq. 4, or eq. 12/15
-    when ``correction`` is the GC matrix)."""
+    when ``correction`` is the GC matrix); ``position_star`` (r*, the pairs' positions) is not
+    needed."""
     fluid = state.active & (state.kind == FLUID)
     dr = jnp.where(fluid[:, None], displacement(model, params, state.velocity, pairs, surface, dt),
                    0.0)

@@ -137,7 +137,7 @@ def make_step(model: Model):
         x_new = jnp.where(fluid[:, None], x + dt * u_new, x)
         for f in correction_fns:
             x_new, u_new = f(model, params, state.replace(position=x_new, velocity=u_new), p1,
-                             s_ind, corr, dt)
+                             s_ind, corr, dt, x_star)
         flag = jnp.where(state.kind != FLUID, B_WALL, jnp.where(surface, B_SURFACE, B_INTERNAL))
         new = state.replace(position=x_new, velocity=u_new, pressure=p, number_density=n_star,
                             flag=flag.astype(jnp.int32), time=state.time + dt,

@@ -3,7 +3,7 @@
 particle-steps/s, CG iterations per step, compile time and peak memory.  Each case runs in its
 own process (clean peak RSS).  Prints a markdown table; targets in docs/benchmarks.md.
 
-    .venv/bin/python scripts/bench.py [--quick] [--paper] [--repeat N]
+    .venv/bin/python scripts/bench.py [--quick] [--paper] [--repeat N] [--scenes a,b]
     .venv/bin/python scripts/bench.py --scaling [--sizes 0.05,0.025,0.0125] [--set key=value ...]
                                       [--preconditioner jacobi,two_level,auto]
 
@@ -16,7 +16,7 @@ largest / smallest size.
 --paper runs every case a second time, alternated, with the paper's free surface and switches
 (mpsjax.surface.PAPER_SETTINGS, no 'shifting' or 'collision') and adds the ms/step ratio of the two.
 --repeat N makes N alternated rounds and reports each case's fastest (one short run per case is
-noisy by up to 1.5x on this machine).
+noisy by up to 1.5x on this machine).  --scenes runs only the named cases (comma-separated).
 """
 import argparse
 import json
@@ -110,6 +110,7 @@ def main():
     ap.add_argument("--paper", action="store_true", help="also the paper's free surface, alternated")
     ap.add_argument("--repeat", type=int, default=1,
                     help="rounds over the cases (alternated); each row is its fastest round")
+    ap.add_argument("--scenes", default=None, help="only these cases (comma-separated scene names)")
     ap.add_argument("--scaling", action="store_true", help="swirl3d at three sizes (issue 15)")
     ap.add_argument("--sizes", default=",".join(str(l0) for l0, _ in SCALING),
                     help="--scaling: comma-separated spacings l0")
@@ -122,9 +123,16 @@ def main():
         pcs = args.preconditioner.split(",") if args.preconditioner else [None]
         scaling(root, [float(v) for v in args.sizes.split(",")], args.set, pcs)
         return
+    cases = CASES
+    if args.scenes:
+        names = args.scenes.split(",")
+        unknown = sorted(set(names) - {scene for scene, _ in CASES})
+        if unknown:
+            ap.error(f"--scenes: no case {', '.join(unknown)} ({', '.join(s for s, _ in CASES)})")
+        cases = [c for c in CASES if c[0] in names]
     best = {}   # (scene, variant) -> the summary of its fastest repeat
     for _ in range(args.repeat):
-        for scene, ov in CASES:
+        for scene, ov in cases:
             if args.quick:
                 ov = [o if not o.startswith("time.t_end") else "time.t_end=0.02" for o in ov]
             for variant in (["default", "paper"] if args.paper else ["default"]):

@@ -84,7 +84,7 @@ def test_collision_reverses_close_approaches_with_restitution_and_conserves_mome
     nb = neighbors.allocate(x, np.ones(len(x), bool), 2.1, 0.0)
     pp = _pairs(st.position, nb.idx, st.active, 100.0)
     dt = 1e-2
-    xn, un = (np.asarray(v) for v in _collision(m, {}, st, pp, None, None, dt))
+    xn, un = (np.asarray(v) for v in _collision(m, {}, st, pp, None, None, dt, st.position))
     want = u.copy()
     want[0, 0], want[1, 0] = -0.2, 0.2          # v_n = -2 -> +0.4, shared equally
     want[2, 0] = -0.2                           # against the fixed wall: the whole change
@@ -92,7 +92,34 @@ def test_collision_reverses_close_approaches_with_restitution_and_conserves_mome
     np.testing.assert_allclose(xn, x + dt * (want - u), rtol=0, atol=1e-14)
     assert np.abs((un - u)[[0, 1, 4, 5]].sum(0)).max() < 1e-14   # fluid pairs: momentum kept
     st = st.replace(velocity=jnp.asarray(-u))     # every pair separating: nothing happens
-    assert np.array_equal(np.asarray(_collision(m, {}, st, pp, None, None, dt)[1]), -u)
+    assert np.array_equal(np.asarray(_collision(m, {}, st, pp, None, None, dt, st.position)[1]), -u)
+
+
+def test_collision_skips_its_pair_pass_only_when_no_pair_can_be_close(rng):
+    """effects.collision is given the pairs at r*: the pass at r^{n+1} is skipped (lax.cond)
+    only when no pair can have come within distance_ratio * l0 since r* (r*_ij less both
+    displacements).  A pair 0.8 l0 apart at r* that has closed to 0.3 l0 still collides, with
+    the same velocities as from pairs at r^{n+1}; with no pair near, nothing changes."""
+    m, _, _ = _setup(rng, 2, "BK", jitter=0.0)
+    m = dataclasses.replace(m, collision_ratio=0.5, collision_restitution=0.2)
+    x_star = np.array([[0.0, 0.0], [0.8, 0.0], [5.0, 0.0], [5.8, 0.0]])
+    x = x_star + np.array([[0.25, 0.0], [-0.25, 0.0], [0.0, 0.0], [0.0, 0.0]])
+    u = np.array([[1.0, 0.0], [-1.0, 0.0], [1.0, 0.0], [-1.0, 0.0]])
+    st = make_state(x, u, np.zeros(4), jnp.float64)
+    idx = neighbors.allocate(x_star, np.ones(4, bool), 2.1, 0.0).idx
+    at_star = _pairs(jnp.asarray(x_star), idx, st.active, 100.0)
+    at_new = _pairs(st.position, idx, st.active, 100.0)
+    dt = 1e-2
+    xs, us = (np.asarray(v) for v in _collision(m, {}, st, at_star, None, None, dt, x_star))
+    xn, un = (np.asarray(v) for v in _collision(m, {}, st, at_new, None, None, dt, st.position))
+    np.testing.assert_array_equal(us, un)
+    np.testing.assert_array_equal(xs, xn)
+    assert us[0, 0] == pytest.approx(-0.2) and us[1, 0] == pytest.approx(0.2)
+    np.testing.assert_array_equal(us[2:], u[2:])      # 0.8 l0 apart: no collision
+    far = st.replace(position=jnp.asarray(x_star))     # nobody moved since r*: skipped
+    xf, uf = (np.asarray(v) for v in _collision(m, {}, far, at_star, None, None, dt, x_star))
+    np.testing.assert_array_equal(uf, u)
+    np.testing.assert_array_equal(xf, x_star)
 
 
 def test_blended_approach_test_makes_the_force_smooth_at_zero_normal_velocity(rng):
