@@ -13,6 +13,8 @@ pressure:
   density_relaxation: 0.01            #   mixed source,
   switch_width: 0.2                   #   GC / ECS switches blended
   tolerance: 1.0e-6                   # the semi-axis is the same to 4 digits as with 1e-8
+  preconditioner: two_level           # 2D at 5000 particles: 39 instead of 117 CG it/step, 0.6x the
+                                      #   solve time of Jacobi (docs/benchmarks.md)
 anticlustering:
   switch_width: 0.1                   # eq. 18's switch blended
 shifting:
