@@ -11,6 +11,7 @@ import jax.numpy as jnp
 
 from . import operators as op
 from . import shifting
+from .neighbors import minimum_image
 from .state import FLUID
 from .surface import smoothstep
 
@@ -90,28 +91,67 @@ def collision(model, params, state, pairs, surface, correction, dt, position_sta
     Stops a pair from closing further whatever pushed it (the projection included: eqs. 17-18 act
     before it); docs/method_notes.md.  ``pairs`` are the step's pairs at r* (``position_star``):
     a pair is at least r*_ij - |d_i| - |d_j| apart at r^{n+1} (d = r^{n+1} - r*, the triangle
-    inequality), so a step in which no pair comes within reach of distance_ratio * l0 by that
-    bound skips the pair pass at r^{n+1} (``lax.cond``: the same result; most steps)."""
+    inequality), so only the pairs within reach by that bound (the candidates) are evaluated at
+    r^{n+1}: none (most steps: nothing to do), up to ``collision_capacity(N)`` of them (gathered
+    into a short list), or else every pair of the list (``lax.switch``; the same result)."""
     reach = model.collision_ratio * model.spacing
     d2 = jnp.sum((state.position - position_star) ** 2, axis=-1)
     moved = jnp.sqrt(jnp.max(jnp.where(state.active, d2, 0.0)))
-    near = jnp.min(pairs.r) < (1.0 + 1e-3) * (reach + 2.0 * moved)   # 1e-3: rounding
-    return jax.lax.cond(near, lambda s: _collide(model, s, pairs, dt),
-                        lambda s: (s.position, s.velocity), state)
+    cand = pairs.valid & (pairs.r < (1.0 + 1e-3) * (reach + 2.0 * moved))   # 1e-3: rounding
+    count = jnp.sum(cand, dtype=jnp.int32)
+    cap = collision_capacity(state.position.shape[0])
+    branch = jnp.where(count == 0, 0, jnp.where(count <= cap, 1, 2))
+    return jax.lax.switch(branch, [
+        lambda s: (s.position, s.velocity),
+        lambda s: _correct(s, _short(model, s, pairs, cand, cap), dt),
+        lambda s: _correct(s, _whole(model, s, pairs), dt),
+    ], state)
 
 
-def _collide(model, state, pairs, dt):
-    """``collision``'s pair pass on the positions of ``state`` (r^{n+1})."""
-    fluid = state.active & (state.kind == FLUID)
-    x, u, n = state.position, state.velocity, state.position.shape[0]
-    at = op.pairs(x, jnp.where(pairs.valid, pairs.j, n), state.active, model.far, model.period)
-    e = at.rij / at.r[..., None]
-    vn = jnp.sum((op.gather(u, at) - u[:, None, :]) * e, axis=-1)
-    on = at.valid & (vn < 0) & (at.r < model.collision_ratio * model.spacing)
-    share = jnp.where(state.kind[at.j] == FLUID, 0.5, 1.0)
+def collision_capacity(n):
+    """Candidate pairs of ``collision`` evaluated as a short list (more: the whole list)."""
+    return max(64, n // 16)
+
+
+def _exchange(model, state, i, j, ok):
+    """The velocity change of i from each pair (i, j) where ``ok`` at the positions of ``state``
+    (r^{n+1}), ``collision``'s formula: d components, each shaped like i."""
+    x, u = state.position, state.velocity
+    per = tuple(model.period) + (0.0,) * (model.dim - len(model.period))
+    comp = [minimum_image(x[:, a][j] - x[:, a][i], per[a]) for a in range(model.dim)]
+    r = jnp.where(ok, jnp.sqrt(jnp.maximum(sum(c * c for c in comp), jnp.finfo(x.dtype).tiny)),
+                  model.far)
+    e = [jnp.where(ok, c, 0.0) / r for c in comp]
+    vn = sum((u[:, a][j] - u[:, a][i]) * e[a] for a in range(model.dim))
+    on = ok & (vn < 0) & (r < model.collision_ratio * model.spacing)
+    share = jnp.where(state.kind[j] == FLUID, 0.5, 1.0)
     phi = jnp.where(on, (1.0 + model.collision_restitution) * share, 0.0)
-    du = jnp.where(fluid[:, None], normal_exchange(phi, vn, e), 0.0)
-    return x + dt * du, u + du
+    return [phi * vn * ea for ea in e]
+
+
+def _whole(model, state, pairs):
+    """du over every pair of the list (row sums)."""
+    i = jnp.broadcast_to(jnp.arange(pairs.j.shape[0])[:, None], pairs.j.shape)
+    return jnp.stack([jnp.sum(c, axis=1) for c in _exchange(model, state, i, pairs.j,
+                                                             pairs.valid)], axis=-1)
+
+
+def _short(model, state, pairs, cand, cap):
+    """du over the first ``cap`` candidate slots (``cand``, (N, K)) only, in list order."""
+    n, k = pairs.j.shape
+    (sel,) = jnp.nonzero(cand.ravel(), size=cap, fill_value=cand.size)
+    ok = sel < cand.size
+    sel = jnp.where(ok, sel, 0)
+    i = sel // k
+    seg = jnp.where(ok, i, n)
+    return jnp.stack([jax.ops.segment_sum(c, seg, num_segments=n + 1)[:n]
+                      for c in _exchange(model, state, i, pairs.j.ravel()[sel], ok)], axis=-1)
+
+
+def _correct(state, du, dt):
+    """(r + dt du, u + du) with du on the fluid particles only."""
+    du = jnp.where((state.active & (state.kind == FLUID))[:, None], du, 0.0)
+    return state.position + dt * du, state.velocity + du
 
 
 EFFECTS = {

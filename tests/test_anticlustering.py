@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from conftest import lattice
-from mpsjax import kernels, neighbors, operators as op
+from mpsjax import effects, kernels, neighbors, operators as op
 from mpsjax.effects import anticlustering, collision
 from mpsjax.model import Model, make_params
 from mpsjax.scheme import Scheme
@@ -120,6 +120,27 @@ def test_collision_skips_its_pair_pass_only_when_no_pair_can_be_close(rng):
     xf, uf = (np.asarray(v) for v in _collision(m, {}, far, at_star, None, None, dt, x_star))
     np.testing.assert_array_equal(uf, u)
     np.testing.assert_array_equal(xf, x_star)
+
+
+def test_collision_short_list_and_whole_list_agree(rng):
+    """A crowded cluster (spacing 0.45 l0, distance_ratio 0.5): collision's candidates evaluated
+    as a short list and every pair of the list give the same velocity changes, momentum kept."""
+    m, _, _ = _setup(rng, 2, "BK", jitter=0.0)
+    m = dataclasses.replace(m, collision_ratio=0.5, collision_restitution=0.2)
+    x = lattice(6, 2, 0.45) + rng.uniform(-0.1, 0.1, (36, 2))
+    st = make_state(x, rng.normal(size=x.shape), np.zeros(len(x)), jnp.float64)
+    pp = _pairs(st.position, neighbors.allocate(x, np.ones(len(x), bool), 2.1, 0.0).idx,
+                st.active, 100.0)
+    cand = pp.valid & (pp.r < 0.6)
+
+    @jax.jit
+    def both(st, pp, cand):
+        return effects._short(m, st, pp, cand, 200), effects._whole(m, st, pp)
+
+    short, whole = (np.asarray(v) for v in both(st, pp, cand))
+    assert 0 < int(cand.sum()) <= 200 and np.abs(whole).max() > 0.1     # collisions happened
+    np.testing.assert_allclose(short, whole, rtol=1e-13, atol=1e-13)
+    assert np.abs(whole.sum(0)).max() < 1e-12
 
 
 def test_blended_approach_test_makes_the_force_smooth_at_zero_normal_velocity(rng):
