@@ -287,17 +287,18 @@ def surface_penalty(a, s, eps=1e-6):
     return jnp.sum(a, axis=1) * s / (1.0 - s + eps)
 
 
-def warm_start(a, penalty, x0, known=None):
-    """The smooth surface's start: each row's previous pressure x0 weighed against its own
-    Dirichlet value by the shares of its diagonal, (a_ii x0_i + kappa_i p_s,i)/(a_ii + kappa_i)
-    = (1 - s_i) x0_i + s_i p_s,i to O(eps) (``surface_penalty``).  A particle that has just
-    entered the surface (kappa ~ a_ii/eps) otherwise starts CG from a residual kappa x0 ~ 1e6 a_ii
-    x0: on the elliptical drop ||b - A x0|| / ||b|| was 8e4 (docs/method_notes.md)."""
-    diag = jnp.sum(a, axis=1)
-    total = diag + penalty
+def warm_start(matvec, a, penalty, x0, rhs):
+    """The smooth surface's CG start: x0 (the previous pressure) after one Jacobi sweep weighed
+    by each row's penalty share w_i = kappa_i/(a_ii + kappa_i) (~ s_i):
+    x0_i + w_i (rhs - A x0)_i/(a_ii + kappa_i).  A particle that has just entered the surface
+    (kappa ~ a_ii/eps) otherwise starts CG from a residual kappa x0 ~ 1e6 a_ii x0 (on the
+    elliptical drop ||b - A x0|| / ||b|| was 8e4); the sweep sets such a row to its Dirichlet
+    value (to O(eps)) and leaves a row whose x0 already balances it, and the interior (w = 0),
+    as it was (docs/method_notes.md)."""
+    total = jnp.sum(a, axis=1) + penalty
     ok = total > 0
-    target = diag * x0 + (0.0 if known is None else penalty * known)
-    return jnp.where(ok, target / jnp.where(ok, total, 1.0), x0)
+    inv = jnp.where(ok, 1.0 / jnp.where(ok, total, 1.0), 0.0)
+    return x0 + penalty * inv * inv * (rhs - matvec(x0))
 
 
 def solve(a, j, unknown, rhs, x0, tol, maxiter, coarse=None, known=None, penalty=None):
@@ -311,7 +312,6 @@ def solve(a, j, unknown, rhs, x0, tol, maxiter, coarse=None, known=None, penalty
     ``penalty``: None, or the diagonal kappa of ``surface_penalty`` (the smooth surface: every
     pressure-carrying particle is unknown; ``known`` then enters as kappa p_s on the rhs)."""
     if penalty is not None:
-        x0 = warm_start(a, penalty, x0, known)
         if known is not None:
             rhs = rhs + jnp.where(unknown, penalty * known, 0.0)
         known = None
@@ -319,7 +319,10 @@ def solve(a, j, unknown, rhs, x0, tol, maxiter, coarse=None, known=None, penalty
         known = jnp.where(unknown, 0.0, known)
         rhs = rhs + jnp.where(unknown, jnp.sum(a * known[j], axis=1), 0.0)
     matvec, minv = make_operator(a, j, unknown, penalty)
-    x0 = jax.lax.stop_gradient(jnp.where(unknown, x0, 0.0))
+    x0 = jnp.where(unknown, x0, 0.0)
+    if penalty is not None:
+        x0 = warm_start(matvec, a, penalty, x0, rhs)
+    x0 = jax.lax.stop_gradient(x0)
     if coarse is None:
         minv_c = jax.lax.stop_gradient(minv)   # the preconditioner is not differentiated
 

@@ -264,31 +264,27 @@ def test_two_level_runs_in_float32_without_x64(compile_cache):
 def test_smooth_surface_warm_start_balances_each_penalty_row(rng):
     """pressure.warm_start: a stale pressure on rows that have just entered the surface
     (kappa = a_ii s/(1 - s + 1e-6), s = 1) left the true initial residual ~1e6 a_ii p there;
-    the start (a_ii x0 + kappa p_s)/(a_ii + kappa) is x0 where s = 0, p_s where s = 1 (to 1e-6),
-    so the initial residual is that of the interior rows, and the solve still converges."""
+    after the start's penalty-weighted Jacobi sweep those rows hold their Dirichlet value p_s
+    (to 1e-6), the interior rows (s = 0) are untouched and a start that already solves the
+    system (a steady flow's p^n) stays one; the solve converges from it."""
     _, a, p, interior, rhs = _system_at(rng, n=10)
     carriers = jnp.ones(rhs.shape, bool)
-    s = jnp.where(interior, 0.0, 1.0)     # the density test's surface rows
-    s = s.at[:5].set(0.5)
+    s = jnp.where(interior, 0.0, 1.0).at[:5].set(0.5)     # the density test's surface rows
     pen = pressure.surface_penalty(a, s)
-    b = (1.0 - s) * jnp.asarray(rng.normal(size=rhs.shape))
     known = jnp.full(rhs.shape, 3.0)
-    x0 = jnp.asarray(rng.normal(size=rhs.shape)) * 100.0
-    w = pressure.warm_start(a, pen, x0, known)
-    inner = np.asarray(s) == 0
-    np.testing.assert_allclose(np.asarray(w)[inner], np.asarray(x0)[inner], rtol=1e-14)
-    top = np.asarray(s) == 1
-    assert top.sum() > 20
-    np.testing.assert_allclose(np.asarray(w)[top], 3.0, rtol=0, atol=1e-4 * 100)
-    np.testing.assert_allclose(np.asarray(w)[:5], 0.5 * np.asarray(x0)[:5] + 1.5, rtol=1e-5)
+    b = (1.0 - s) * jnp.asarray(rng.normal(size=rhs.shape)) + pen * known
     mv, _ = pressure.make_operator(a, p.j, carriers, pen)
-    bk = b + pen * known
-    r_stale = np.abs(np.asarray(bk - mv(x0)))[top].max()
-    r_warm = np.abs(np.asarray(bk - mv(w)))[top].max()
-    assert r_warm < 1e-4 * r_stale
-    sol = [pressure.solve(a, p.j, carriers, b, x, 1e-10, 2000, known=known, penalty=pen)
-           for x in (jnp.zeros_like(b), x0)]
-    assert all(bool(i.converged) for _, i in sol)
-    # the same solution to what a relative residual of 1e-10 fixes with kappa up to 1e6 a_ii
-    np.testing.assert_allclose(np.asarray(sol[1][0]), np.asarray(sol[0][0]), rtol=0,
-                               atol=1e-3 * float(jnp.abs(sol[0][0]).max()))
+    x0 = jnp.asarray(rng.normal(size=rhs.shape)) * 100.0
+    w = np.asarray(pressure.warm_start(mv, a, pen, x0, b))
+    inner, top = np.asarray(s) == 0, np.asarray(s) == 1
+    assert top.sum() > 20
+    np.testing.assert_array_equal(w[inner], np.asarray(x0)[inner])
+    np.testing.assert_allclose(w[top], 3.0, rtol=0, atol=1e-4 * 100)
+    r_stale = np.abs(np.asarray(b - mv(x0)))[top].max()
+    assert np.abs(np.asarray(b - mv(jnp.asarray(w))))[top].max() < 1e-4 * r_stale
+    x, info = pressure.solve(a, p.j, carriers, b - pen * known, jnp.asarray(w), 1e-12, 2000,
+                             known=known, penalty=pen)
+    assert bool(info.converged)
+    steady = np.asarray(pressure.warm_start(mv, a, pen, x, b))
+    np.testing.assert_allclose(steady, np.asarray(x), rtol=0,
+                               atol=1e-6 * float(jnp.abs(x).max()))   # the solve's residual
