@@ -93,7 +93,8 @@ def collision(model, params, state, pairs, surface, correction, dt, position_sta
     a pair is at least r*_ij - |d_i| - |d_j| apart at r^{n+1} (d = r^{n+1} - r*, the triangle
     inequality), so only the pairs within reach by that bound (the candidates) are evaluated at
     r^{n+1}: none (most steps: nothing to do), up to ``collision_capacity(N)`` of them (gathered
-    into a short list), or else every pair of the list (``lax.switch``; the same result)."""
+    into a short list), or else every pair of the list (``lax.switch``; the same result, the
+    short list's sums in another order: equal to rounding)."""
     reach = model.collision_ratio * model.spacing
     d2 = jnp.sum((state.position - position_star) ** 2, axis=-1)
     moved = jnp.sqrt(jnp.max(jnp.where(state.active, d2, 0.0)))
