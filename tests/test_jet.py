@@ -202,11 +202,22 @@ def test_gradient_with_inflow_matches_finite_differences():
     st, aux = system.initial(st)
     nb = neighbors.allocate(st.position, st.active, model.r_search,
                             cfg["neighbors"]["skin"] * model.spacing, capacity_factor=2.5)
-    run = jax.jit(rollout.make_rollout(system, {}, chunk=8))
+    run = rollout.make_rollout(system, {}, chunk=8)
     dts = jnp.full(8, 5e-7)   # u dt = 0.2 l0: a layer every 5 steps
+
+    def loss(alpha, c):
+        out, _ = run(dict(b.params, alpha=alpha), c, dts)
+        e = (jnp.sum(jnp.where(out.state.active[:, None], out.state.velocity ** 2, 0.0))
+             + sum(jnp.sum(v ** 2) for v in out.aux.gas.velocity))
+        return e, out
+
+    # one compiled program for every run of the test (the warm-up chunks too): compiling the
+    # gradient is most of the test's time, a forward program beside it would double that
+    value_and_grad = jax.jit(jax.value_and_grad(loss, has_aux=True))
+    a = jnp.asarray(float(b.params["alpha"]))
     c = driver.init_carry(st, nb, aux)
     for _ in range(3):
-        c, _ = run(b.params, c, dts)
+        (_, c), _ = value_and_grad(a, c)
         rollout.check(c)
         assert int(c.code) == driver.RUNNING     # no overflow, r* in the skin, no inflow error
     lq = c.state
@@ -216,18 +227,11 @@ def test_gradient_with_inflow_matches_finite_differences():
     kick = np.where(free[:, None], 3.0 * rng.standard_normal(lq.velocity.shape), 0.0)
     c = dataclasses.replace(c, state=lq.replace(velocity=lq.velocity + jnp.asarray(kick, lq.velocity.dtype)))
 
-    def loss(alpha):
-        out, _ = run(dict(b.params, alpha=alpha), c, dts)
-        e = (jnp.sum(jnp.where(out.state.active[:, None], out.state.velocity ** 2, 0.0))
-             + sum(jnp.sum(v ** 2) for v in out.aux.gas.velocity))
-        return e, out
-
-    a = jnp.asarray(float(b.params["alpha"]))
-    (e, out), g = jax.value_and_grad(loss, has_aux=True)(a)
+    (e, out), g = value_and_grad(a, c)
     assert int(out.code) == driver.RUNNING      # converged, no overflow, no inflow error
     injected = int(jnp.sum(out.state.active)) - int(jnp.sum(c.state.active))
     assert injected >= jet.nozzle.per_layer       # a layer was injected
     eps = 1e-4 * float(a)
-    fd = (float(loss(a + eps)[0]) - float(loss(a - eps)[0])) / (2 * eps)
+    fd = (float(value_and_grad(a + eps, c)[0][0]) - float(value_and_grad(a - eps, c)[0][0])) / (2 * eps)
     assert abs(fd) * float(a) > 1e-6 * float(e), (fd, float(e))   # alpha matters here
     assert abs(float(g) / fd - 1) < 1e-4, (float(g), fd)
