@@ -96,12 +96,18 @@ def test_swirl3d_case4_float32_at_courant_0_2_completes():
     assert np.all(np.asarray(nb.idx) == len(x))     # no neighbour within 0.3 l0
 
 
+# lists with room for the whole run, so that it compiles once: with the defaults (skin 0.5 l0,
+# 1.5 x the lattice's counts) the swirl redoes a chunk twice (r* leaves the skin near 0.05 s, a
+# cell holds 15 > 14 later), each redo a new compile that took 2/3 of the test; the redo itself
+# is tested in tests/test_driver.py and tests/test_sweep.py.  The lists do not change the physics
+ROOMY = ["neighbors.skin=0.75", "neighbors.capacity_factor=2"]
+
 # bounds: |p| below 5x the scene's pressure scale (extrude: rho U L / dt_max = 2e4 Pa;
 # swirl: rho omega^2 L^2 = 1e5 Pa; dam break: rho g H = 3.9e3 Pa, impacts reach ~10x), and the
 # centre particle's n/n0 within [0.7, 1.5]
 STABILITY = [
     ("extrude3d", ["scheme=MPS-HS-HL-ECS-GC-BK-AC"], 1e5, (0.7, 1.5)),
-    ("swirl2d", ["scheme=MPS-HS-HL-ECS-GC-OK-AC", "particles.spacing=0.05"], 5e5, (0.7, 1.5)),
+    ("swirl2d", ["scheme=MPS-HS-HL-ECS-GC-OK-AC", "particles.spacing=0.05", *ROOMY], 5e5, (0.7, 1.5)),
     ("dambreak2d", ["scheme=MPS-HS-HL-ECS-GC-BK-AC"], 2e5, None),
 ]
 
@@ -138,8 +144,8 @@ def test_swirl2d_case5_surface_rows_stay_attached():
     """The shipped swirl2d (Case 5) to t = 0.2 s keeps its free surface attached: few fluid
     particles with fewer than 5 neighbours within r_e (rows shed behind the arms, seen with
     beta_fs = 0.97, have ~10%; docs/method_notes.md)."""
-    b, r = run("swirl2d", "time.t_end=0.2")
-    assert r.status == "completed"
+    b, r = run("swirl2d", "time.t_end=0.2", *ROOMY)
+    assert r.status == "completed" and r.reallocations == 0
     pos = np.asarray(r.state.position)
     d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1)
     count = np.sum(d < b.model.re_n, axis=1) - 1
