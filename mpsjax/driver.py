@@ -354,11 +354,12 @@ def regrow(r_search, capacity_factor):
         s = old.state
         if int(new.code) == REDO_OVERFLOW:
             # the list's own capacities, or else the per-step compacted list's
-            nb = neighbors.grow(new.nbrs, s.position, s.active, tight=not bool(new.nbrs.overflow))
+            nb = neighbors.grow(new.nbrs, s.position, s.active, tight=not bool(new.nbrs.overflow),
+                                build=False)
         else:
             nb = neighbors.allocate(s.position, s.active, r_search, 1.5 * old.nbrs.skin,
                                     capacity_factor, backend=old.nbrs.backend,
-                                    period=old.nbrs.period)
+                                    period=old.nbrs.period, build=False)
         return dataclasses.replace(old, nbrs=nb)
     return f
 
@@ -512,8 +513,9 @@ def simulate(system: System, rule: Callable, params, state: State, limits: Limit
     if resume is None:
         skin = 0.5 * model.spacing if skin is None else skin
         state, aux = system.initial(state)
+        # built by the first step of the first chunk (one compile fewer)
         nbrs = neighbors.allocate(state.position, state.active, model.r_search, skin, factor,
-                                  backend=backend, period=model.period)
+                                  backend=backend, period=model.period, build=False)
         run = RunState(init_carry(state, nbrs, aux), [], 0)
     else:
         run = dataclasses.replace(resume, rows=list(resume.rows))

@@ -265,7 +265,7 @@ def _rebuild(nbrs: NeighborList, position, active) -> NeighborList:
         overflow = (mc > nbrs.capacity) | (mb > nbrs.bucket_capacity)
     return dataclasses.replace(
         nbrs, idx=idx, md=md, reference=position, overflow=nbrs.overflow | overflow,
-        rebuilds=nbrs.rebuilds + 1, max_count=jnp.maximum(nbrs.max_count, mc),
+        rebuilds=jnp.maximum(nbrs.rebuilds, 0) + 1, max_count=jnp.maximum(nbrs.max_count, mc),
         max_bucket=jnp.maximum(nbrs.max_bucket, mb))
 
 
@@ -433,7 +433,7 @@ def update(nbrs: NeighborList, position, active, force=False, velocity=None,
            dt=0.0) -> NeighborList:
     """Rebuild if the list may miss a pair within r_search now or, with ``velocity`` and
     ``dt``, after the next move (``_check``), or if ``force``."""
-    need = ~_check(nbrs, position, active, velocity, dt) | force
+    need = ~_check(nbrs, position, active, velocity, dt) | force | (nbrs.rebuilds < 0)
     return jax.lax.cond(need, lambda: _rebuild(nbrs, position, active), lambda: nbrs)
 
 
@@ -444,11 +444,14 @@ def still_valid(nbrs: NeighborList, position, active):
 
 
 def allocate(position, active, r_search, skin, capacity_factor=1.5, backend="hash",
-             min_capacity=None, period=()) -> NeighborList:
+             min_capacity=None, period=(), build=True) -> NeighborList:
     """Measure the counts at ``position`` and allocate a list with spare capacity (outside jit).
 
     ``min_capacity`` (capacity, bucket_capacity) lets a re-allocation after an overflow grow;
-    ``period`` (per axis a box length, 0 for a free axis; () none) makes axes periodic."""
+    ``period`` (per axis a box length, 0 for a free axis; () none) makes axes periodic.
+    ``build=False``: the list is built by its first ``update`` (``rebuilds`` -1 until then),
+    inside the caller's jitted step, which holds that build anyway -- one compile fewer per
+    allocation (the driver's; the hash backend only)."""
     if backend not in ("hash", "jax_md"):
         raise ValueError(f"neighbors.backend: unknown backend {backend!r} (hash | jax_md)")
     period = tuple(float(L) for L in period) if any(period) else ()
@@ -486,6 +489,8 @@ def allocate(position, active, r_search, skin, capacity_factor=1.5, backend="has
         bucket_capacity=bcap, table_size=table, tight_capacity=min(tcap, cap), backend=backend,
         origin=jnp.zeros(d, position.dtype), md=None, box_size=(), factor=capacity_factor,
         period=period)
+    if not build:
+        return dataclasses.replace(nbrs, rebuilds=jnp.asarray(-1, jnp.int32))
     return _rebuild_jit(nbrs, position, active)
 
 
@@ -535,12 +540,12 @@ def _allocate_jax_md(position, active, r_search, skin, capacity_factor, min_capa
         factor=factor)
 
 
-def grow(nbrs: NeighborList, position, active, factor=1.5, tight=None) -> NeighborList:
+def grow(nbrs: NeighborList, position, active, factor=1.5, tight=None, build=True) -> NeighborList:
     """Re-allocate after an overflow: each capacity that overflowed at least ``factor`` times
     the largest count seen, the others as measured at ``position`` (with the usual spare room)
     or kept.  The list's own capacities overflowed if its rebuilds saw more than they hold;
     ``tight`` says whether the per-step compacted list (``operators.compact``) overflowed
-    (None: not known, so every capacity grows)."""
+    (None: not known, so every capacity grows); ``build`` as in ``allocate``."""
     if nbrs.backend == "jax_md":  # jax-md sizes its cell and neighbour buffers by one multiplier
         return _allocate_jax_md(position, active, nbrs.cutoff - nbrs.skin, nbrs.skin,
                                 nbrs.factor * factor, (0, 0, math.ceil(nbrs.tight_capacity * factor)))
@@ -554,4 +559,4 @@ def grow(nbrs: NeighborList, position, active, factor=1.5, tight=None) -> Neighb
                                   math.ceil(max(seen_b, nbrs.bucket_capacity) * factor) if over_b
                                   else nbrs.bucket_capacity,
                                   math.ceil(nbrs.tight_capacity * factor) if tight
-                                  else nbrs.tight_capacity))
+                                  else nbrs.tight_capacity), build=build)

@@ -160,7 +160,7 @@ def _lists(states, model, skin, factor, min_caps=None):
     """One neighbour list per member with common (static) capacities."""
     def alloc(s, mc):
         return neighbors.allocate(s.position, s.active, model.r_search, skin, factor,
-                                  min_capacity=mc, period=model.period)
+                                  min_capacity=mc, period=model.period, build=False)
     def alloc_all(mc):  # members starting from the same particles share one allocation
         done = {}
         for s in states:
@@ -255,7 +255,7 @@ def _batch_regrow(model, factor):
         olds = [_unstack(old.state, i) for i in range(n)]
         if (np.asarray(new.code) == driver.REDO_OVERFLOW).any():
             grown = [neighbors.grow(_unstack(new.nbrs, i), s.position, s.active,
-                                    tight=not bool(new.nbrs.overflow[i]))
+                                    tight=not bool(new.nbrs.overflow[i]), build=False)
                      for i, s in enumerate(olds)]
             caps = tuple(max(getattr(g, k) for g in grown)
                          for k in ("capacity", "bucket_capacity", "tight_capacity"))
