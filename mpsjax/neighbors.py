@@ -115,10 +115,15 @@ def _inclusive_rank(ok):
 
 
 def _cell_key(cells):
-    """Exact scalar key of integer cell coordinates (|c| < 2^20 per axis), for equality tests."""
-    k = jnp.zeros(cells.shape[:-1], jnp.int64)
+    """Scalar key of integer cell coordinates for equality tests: 10 bits per axis (each
+    coordinate modulo 1024), int32 in either precision.  Two cells share a key only when they
+    are >= 1024 cells apart along an axis, and every candidate is also tested for a distance
+    below one cell side, so no such pair is ever listed.  (The earlier int64 key was cut to
+    int32 without jax_enable_x64 -- float32 runs -- where it dropped the first axis in 3D and
+    a hash collision of two cells along it listed a neighbour twice.)"""
+    k = jnp.zeros(cells.shape[:-1], jnp.int32)
     for a in range(cells.shape[-1]):
-        k = k * (1 << 21) + (cells[..., a].astype(jnp.int64) + (1 << 20))
+        k = (k << 10) | (cells[..., a].astype(jnp.int32) & 1023)
     return k
 
 

@@ -264,3 +264,19 @@ def test_blocked_build_is_exact_and_its_temporaries_do_not_grow_with_n(rng, monk
         return lowered.compile().memory_analysis().temp_size_in_bytes
 
     assert temp(48) < 3 * temp(16)      # 2304 vs 256 particles: 9x
+
+
+def test_float32_lists_have_no_duplicates_when_cells_collide_in_the_hash_table(rng):
+    """Without x64 (float32 runs, GPU users) the cell key is int32: it must still tell apart
+    cells along every axis, or a hash collision of two neighbouring cells lists a particle twice
+    (the int64 key, cut to int32, dropped the first axis in 3D).  A 16-bucket table makes such
+    collisions certain; every row equals brute force, without duplicates."""
+    import dataclasses
+    with jax.enable_x64(False):
+        x = np.asarray(lattice(8, 3, 1.0) + rng.normal(scale=0.05, size=(512, 3)), np.float32)
+        act = np.ones(len(x), bool)
+        nb = neighbors.allocate(jnp.asarray(x), jnp.asarray(act), 1.2, 0.3)
+        nb = dataclasses.replace(nb, table_size=16, bucket_capacity=len(x))
+        nb = neighbors._rebuild_jit(nb, jnp.asarray(x), jnp.asarray(act))
+        assert nb.idx.dtype == jnp.int32 and not bool(nb.overflow)
+        _check(nb, x, act)
