@@ -18,3 +18,8 @@ class SizeWarning(UserWarning):
 
 class CheckpointWarning(UserWarning):
     """A checkpoint that could not be read and was skipped for an older one."""
+
+
+class OutputError(OSError):
+    """An output file (a snapshot, a plot) that could not be written: the one-line message names
+    the file and the cause."""
