@@ -35,7 +35,7 @@ from .gas import cell_velocity
 from .io import atomic_write_text as _atomic_write
 from .kernels import KERNELS
 from .model import Model, make_params
-from .plotting import plot_particles, plot_probes
+from .plotting import plot_particles, plot_probes, preload_matplotlib
 from .pressure import coarse_grid, preconditioner_for
 from .rows import columns
 from .scenes import SCENES, SceneData
@@ -467,17 +467,25 @@ class _RunDir:
             snap_dir.mkdir(exist_ok=True)
         rs = self.resume
         self.clock = {"steps": int(rs.carry.steps) if rs else 0, "t": time.monotonic()}
+        self.writer = mio.Writer()
+        self.preload = bool(self.oc["plots"])   # matplotlib, imported during the loop
 
     def snapshot(self, state):
+        """Queue the snapshot of ``state`` (its .vtp, then the .pvd listing it) on the run's
+        background writer: it is written while the next chunk computes."""
         if not self.oc["vtk"]:
             return
         name = f"particles/particles_{len(self.snapshots):05d}.vtp"
-        mio.write_particles(self.out / name, state)
         self.snapshots.append((float(state.time), name))
-        mio.write_pvd(self.out / "particles.pvd", self.snapshots)
+        self.writer.submit(name, self._write_snapshot, state, name, list(self.snapshots))
+
+    def _write_snapshot(self, state, name, entries):
+        mio.write_particles(self.out / name, state)
+        mio.write_pvd(self.out / "particles.pvd", entries)
         self.od.record(name, "particles.pvd")
 
     def checkpoint(self, rs):
+        self.writer.flush()             # the snapshots a checkpoint lists are on disk
         ckpt.save(self.cp_dir, rs, {"snapshots": self.snapshots}, keep=int(self.cc["keep"]),
                   settings=self.settings)
 
@@ -487,6 +495,9 @@ class _RunDir:
         cc, clock = self.cc, self.clock
 
         def f(rs):
+            if self.preload:            # while the next chunk computes (the plot at the end)
+                self.writer.submit("import matplotlib", preload_matplotlib)
+                self.preload = False
             steps = int(rs.carry.steps)
             due = ((cc["every_steps"] and steps - clock["steps"] >= cc["every_steps"])
                    or (cc["every_minutes"] and time.monotonic() - clock["t"] >= 60 * cc["every_minutes"]))
@@ -530,9 +541,10 @@ def run(config=None, out_dir=None, *, resume=False, progress=None, handle_signal
             raise ConfigError("checkpoint: checkpoints need neighbors.backend=hash; set "
                               "checkpoint.every_steps=0 and checkpoint.every_minutes=0 for jax_md")
         rd = _RunDir(od, b, raw, system_of(b)[0])
-        if rd.resume is None:
-            rd.snapshot(b.state)
-        return _simulate_into(rd, b, progress, flag)
+        with rd.writer:                 # a failed write: OutputError at the end
+            if rd.resume is None:
+                rd.snapshot(b.state)
+            return _simulate_into(rd, b, progress, flag)
 
 
 def _simulate_into(rd: _RunDir, b: Built, progress, flag) -> dict:
@@ -548,6 +560,7 @@ def _simulate_into(rd: _RunDir, b: Built, progress, flag) -> dict:
         bar.close()
     if res.status in ("diverged", "failed"):
         rd.snapshot(res.state)            # the state the detector stopped at, for ParaView
+    rd.writer.wait()                      # the snapshots are on disk (a failure: raised by run)
     if "gas" in b.model.effects:
         write_gas(rd.out, b.scene.extra.gas, res.run.carry.aux.gas, res.state, b.model.spacing)
         rd.od.record("gas.vti", "gas_slice.png")

@@ -1,9 +1,9 @@
 """``mpsjax run CONFIG.yaml --out DIR [--set key=value ...] [--quiet]``, ``mpsjax run --resume DIR``,
 ``mpsjax check CONFIG.yaml``, ``mpsjax scenes``, ``mpsjax calibrate``, ``mpsjax sweep``.
 
-Exit status: 0 completed, 1 diverged or failed, 2 bad config or command line (one-line message,
-no traceback), 143 / 130 stopped by SIGTERM / SIGINT (a checkpoint was written first: resume
-with ``mpsjax run --resume DIR``)."""
+Exit status: 0 completed, 1 diverged or failed, or an output file could not be written, 2 bad
+config or command line (one-line message, no traceback), 143 / 130 stopped by SIGTERM / SIGINT
+(a checkpoint was written first: resume with ``mpsjax run --resume DIR``)."""
 from __future__ import annotations
 
 import argparse
@@ -15,6 +15,7 @@ import warnings
 from .api import INTERRUPTED_EXIT, run
 from .config import ConfigError, estimate, load_config
 from .driver import compiling
+from .errors import OutputError
 from .scenes import SCENES
 
 
@@ -112,6 +113,9 @@ def _main(argv):
     except ConfigError as e:
         print(f"mpsjax: error: {e}", file=sys.stderr)
         return 2
+    except OutputError as e:          # a snapshot or plot that could not be written
+        print(f"mpsjax: error: {e}", file=sys.stderr)
+        return 1
     msg = f"{s['status']}: t = {s['t_reached']:.6g} s, {s['steps']} steps, " \
           f"{s['wall_time_s']:.2f} s wall (+{s['compile_time_s']:.2f} s compile)"
     if s["reason"]:

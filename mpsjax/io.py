@@ -200,9 +200,10 @@ class Writer:
     """File writes run in order by one background thread while the caller goes on (a run's
     snapshots while its next chunk computes: a jitted chunk releases the GIL while XLA runs).
 
-    ``submit(what, fn, *args)`` queues ``fn(*args)``; ``flush()`` waits until every queued
-    write is done and raises ``OutputError`` naming the first one that failed (``what``); the
-    writes queued after a failure are skipped, so a collection never lists a missing file.
+    ``submit(what, fn, *args)`` queues ``fn(*args)``; ``wait()`` waits until every queued write
+    is done; ``flush()`` waits and raises ``OutputError`` naming the first one that failed
+    (``what``); the writes queued after a failure (until that flush) are skipped, so a
+    collection never lists a missing file.
     ``close()`` flushes and ends the thread; as a context manager it closes on exit (without
     raising over an exception already on its way)."""
 
@@ -230,10 +231,14 @@ class Writer:
             finally:
                 self._queue.task_done()
 
-    def flush(self):
-        """Wait for every queued write; raise ``OutputError`` if one failed."""
+    def wait(self):
+        """Wait for every queued write (a failure is kept for ``flush``)."""
         if self._thread is not None:
             self._queue.join()
+
+    def flush(self):
+        """Wait for every queued write; raise ``OutputError`` if one failed."""
+        self.wait()
         if self._error is not None:
             (what, e), self._error = self._error, None
             raise OutputError(f"{what}: {type(e).__name__}: {e}") from e

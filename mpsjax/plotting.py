@@ -20,6 +20,14 @@ def read_probes(path) -> dict:
     return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]} if rows else {}
 
 
+def preload_matplotlib():
+    """Import matplotlib with the Agg backend and pyplot, as ``plot_probes(rows, path)`` does
+    first (``mpsjax run`` calls it in its background writer while the loop computes)."""
+    import matplotlib
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot  # noqa: F401
+
+
 def plot_probes(rows, path=None, exact=None, reference=None, title=None):
     """One panel per probe (scene probes first, then the solver diagnostics) against time.
 
@@ -27,9 +35,8 @@ def plot_probes(rows, path=None, exact=None, reference=None, title=None):
     {probe: value} drawn as dashed lines (keys ending in ``_initial`` mark t = 0); ``reference``:
     {probe: (t, values)} drawn as a second curve (e.g. a VOF reference).  Saves a PNG to
     ``path`` when given (atomically) and returns the figure."""
-    import matplotlib
     if path is not None:
-        matplotlib.use("Agg", force=False)
+        preload_matplotlib()
     import matplotlib.pyplot as plt
 
     if not isinstance(rows, dict):
@@ -55,8 +62,9 @@ def plot_probes(rows, path=None, exact=None, reference=None, title=None):
         v = np.asarray(rows[k])
         if k in ("cg_residual", "dt") and len(v) and v.min() > 0 and v.max() > 10 * v.min():
             ax.set_yscale("log")
-        ax.set_title(k, fontsize=9)
+        ax.set_title(k, fontsize=9, y=1.0)   # a fixed place: not fitted to the tick labels
         ax.tick_params(labelsize=7)
+        ax.locator_params(axis="x", nbins=4)
         if k in reference or k in exact or k + "_initial" in exact:
             ax.legend(fontsize=7)
     for ax in axes.ravel()[n:]:
@@ -65,10 +73,18 @@ def plot_probes(rows, path=None, exact=None, reference=None, title=None):
         ax.set_xlabel("t [s]", fontsize=8)
     if title:
         fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+    _fixed_margins(fig, nr, nc, bool(title))
     if path is not None:
         save_figure(fig, path, dpi=90)
     return fig
+
+
+def _fixed_margins(fig, rows, cols, title):
+    """Margins in inches for the panels' small fonts: the layout ``tight_layout`` finds, without
+    measuring every tick label (which took half the plot's time)."""
+    w, h = fig.get_size_inches()
+    fig.subplots_adjust(left=0.6 / w, right=1 - 0.15 / w, bottom=0.45 / h,
+                        top=1 - (0.6 if title else 0.3) / h, wspace=0.3, hspace=0.55)
 
 
 def plot_particles(state, field="pressure", ax=None, axes=(0, 1), s=None, fluid_only=False,

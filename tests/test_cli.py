@@ -66,3 +66,29 @@ def test_bad_command_lines_exit_2(argv, needle):
     assert r.returncode == 2, r.stdout + r.stderr
     assert needle in r.stderr and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_a_snapshot_that_cannot_be_written_is_a_one_line_error_at_the_end(tmp_path, monkeypatch,
+                                                                          capsys):
+    """Snapshots are written by a background thread while the loop goes on: a failed one ends
+    ``mpsjax run`` with exit 1 and one line naming the file, after the other outputs; the .pvd
+    lists only the files that exist."""
+    from mpsjax import cli, io as mio
+    real = mio.write_particles
+
+    def write(path, state):
+        if path.name == "particles_00001.vtp":
+            raise OSError("No space left on device")
+        real(path, state)
+
+    monkeypatch.setattr(mio, "write_particles", write)
+    out = tmp_path / "run"
+    code = cli.main(["run", str(ROOT / "configs/swirl2d.yaml"), "--out", str(out), "--quiet",
+                     "--set", "particles.spacing=0.1", "--set", "time.t_end=0.02",
+                     "--set", "scheme=MPS-IL-GM-BK", "--set", "output.plots=false"])
+    err = capsys.readouterr().err.strip()
+    assert code == 1
+    assert err == "mpsjax: error: particles/particles_00001.vtp: OSError: No space left on device"
+    assert [f for _, f in mio.read_pvd(out / "particles.pvd")] == ["particles/particles_00000.vtp"]
+    assert sorted(p.name for p in (out / "particles").iterdir()) == ["particles_00000.vtp"]
+    assert json.loads((out / "summary.json").read_text())["status"] == "completed"

@@ -1,5 +1,6 @@
 """Outputs users open: VTP/PVD particles (read back with VTK), VTI grids, atomic writes
 (checkpoints and resume: tests/test_checkpoint.py)."""
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -68,3 +69,58 @@ def test_atomic_path_leaves_nothing_on_failure(tmp_path):
     assert list(tmp_path.iterdir()) == []
     mio.atomic_write_text(target, "whole")
     assert target.read_text() == "whole" and list(tmp_path.iterdir()) == [target]
+
+
+def test_vtp_from_numpy_reads_back_exactly_with_vtk(tmp_path):
+    """The .vtp written from NumPy (appended raw data, no VTK import) is read by VTK's own
+    reader with every value, dtype and vertex cell as given: 2D float64 and 3D float32, with
+    inactive slots left out."""
+    vtk = pytest.importorskip("vtk")
+    from types import SimpleNamespace
+    rng = np.random.default_rng(0)
+    for d, dtype in ((2, np.float64), (3, np.float32)):
+        n = 200
+        st = SimpleNamespace(active=rng.random(n) > 0.2, position=rng.random((n, d)).astype(dtype),
+                             velocity=rng.normal(size=(n, d)).astype(dtype),
+                             pressure=rng.normal(size=n).astype(dtype),
+                             number_density=rng.random(n).astype(dtype),
+                             flag=rng.integers(-2, 1, n), kind=rng.integers(0, 3, n).astype(np.int8))
+        path = tmp_path / f"p{d}.vtp"
+        mio.write_particles(path, st)
+        pts, fields = mio.read_particles(path)
+        ref_pts, ref = mio.particle_fields(st)
+        assert pts.dtype == np.float64 and np.array_equal(pts, ref_pts)
+        assert set(fields) == set(ref)
+        for k, v in ref.items():
+            assert fields[k].dtype == v.dtype and np.array_equal(fields[k], v), k
+        r = vtk.vtkXMLPolyDataReader()
+        r.SetFileName(str(path))
+        r.Update()
+        poly = r.GetOutput()
+        m = int(st.active.sum())
+        assert poly.GetNumberOfVerts() == m == poly.GetNumberOfCells()
+        assert [poly.GetCell(i).GetPointId(0) for i in (0, m - 1)] == [0, m - 1]
+    (tmp_path / "bad.vtp").write_bytes(b"<VTKFile")
+    with pytest.raises(OSError, match="could not read"):
+        mio.read_particles(tmp_path / "bad.vtp")
+
+
+def test_writer_raises_the_failed_file_at_flush_and_skips_later_writes(tmp_path):
+    written = []
+
+    def fail():
+        raise OSError("No space left on device")
+
+    w = mio.Writer()
+    w.submit("a.vtp", written.append, "a")
+    w.submit("b.vtp", fail)
+    w.submit("c.pvd", written.append, "c")       # would list b: skipped
+    with pytest.raises(mio.OutputError, match=r"^b\.vtp: OSError: No space left on device$"):
+        w.flush()
+    assert written == ["a"]
+    w.submit("d.vtp", written.append, "d")       # the error was reported: writing goes on
+    w.close()
+    assert written == ["a", "d"] and w.name not in [t.name for t in threading.enumerate()]
+    with pytest.raises(mio.OutputError, match="e.vtp"):
+        with mio.Writer() as w2:
+            w2.submit("e.vtp", fail)
