@@ -10,7 +10,8 @@ process" is the command a user types, ``python -m mpsjax.cli run CONFIG --out DI
 
     python scripts/time_to_result.py [--config configs/elliptical_drop2d.yaml] [--repeat 2]
         [--set KEY=VALUE ...] [--no-pysph] [--pysph-cmd "pysph run elliptical_drop ..."]
-        [--baseline /work/main]   # the same command from another checkout, alternated
+        [--baseline /work/main]   # the same command from another checkout, cold and warm,
+                                  # right after ours in every repeat
 """
 from __future__ import annotations
 
@@ -84,13 +85,15 @@ def phases(config, sets, cache):
 
 def whole(config, sets, cache, root=ROOT):
     """Seconds of ``mpsjax run CONFIG --out DIR --quiet`` in a fresh process (``root``: the
-    checkout whose mpsjax runs)."""
+    checkout whose mpsjax runs: run from its root, since ``python -m`` puts the working
+    directory first on sys.path)."""
     with tempfile.TemporaryDirectory() as out_dir:
-        cmd = [sys.executable, "-m", "mpsjax.cli", "run", config, "--out", out_dir, "--quiet"]
+        cmd = [sys.executable, "-m", "mpsjax.cli", "run", str((ROOT / config).resolve()),
+               "--out", out_dir, "--quiet"]
         for s in sets:
             cmd += ["--set", s]
         t = time.perf_counter()
-        out = subprocess.run(cmd, cwd=ROOT, env=_env(cache, root), capture_output=True, text=True)
+        out = subprocess.run(cmd, cwd=root, env=_env(cache, root), capture_output=True, text=True)
         wall = time.perf_counter() - t
     if out.returncode:
         raise SystemExit(f"mpsjax run failed:\n{out.stderr[-3000:]}")
@@ -130,7 +133,7 @@ def main():
                     "another checkout's mpsjax (e.g. the main branch), alternated with ours")
     args = ap.parse_args()
     rows = {"cold": [], "warm": []}
-    runs = {"cold": [], "warm": [], "pysph": [], "baseline": []}
+    runs = {"cold": [], "warm": [], "pysph": [], "baseline cold": [], "baseline warm": []}
     facts = {}
     load = [os.getloadavg()[0]]
     for _ in range(args.repeat):
@@ -147,9 +150,12 @@ def main():
                     load.append(os.getloadavg()[0])
             finally:
                 shutil.rmtree(cache, ignore_errors=True)
-        if args.baseline:
+        if args.baseline:       # its cold and warm whole process, right after ours
             with tempfile.TemporaryDirectory() as cache:
-                runs["baseline"].append(whole(args.config, args.set, cache, Path(args.baseline)))
+                for temp in ("cold", "warm"):
+                    runs["baseline " + temp].append(whole(args.config, args.set, cache,
+                                                          Path(args.baseline)))
+                    load.append(os.getloadavg()[0])
         if not args.no_pysph:
             w = pysph(args.pysph_cmd)
             if w is not None:
@@ -167,9 +173,9 @@ def main():
         print(f"{phase:26s} {_fmt([r[phase] for r in rows['cold']]):>22s} "
               f"{_fmt([r[phase] for r in rows['warm']]):>22s}")
     print(f"{'whole process (mpsjax run)':26s} {_fmt(runs['cold']):>22s} {_fmt(runs['warm']):>22s}")
-    if runs["baseline"]:
-        print(f"{'whole process, ' + args.baseline:26s} {_fmt(runs['baseline']):>22s} (its own "
-              "cache if it has one, cold)")
+    if runs["baseline cold"]:
+        print(f"{'whole process, ' + args.baseline:26s} {_fmt(runs['baseline cold']):>22s} "
+              f"{_fmt(runs['baseline warm']):>22s}")
     if runs["pysph"]:
         p = statistics.median(runs["pysph"])
         print(f"PySPH whole process ({args.pysph_cmd}): {_fmt(runs['pysph'])} s; mpsjax / PySPH: "
