@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 import os
 import sys
 import warnings
@@ -63,10 +64,16 @@ def _show_warning(message, category, filename, lineno, file=None, line=None):
 
 
 def main(argv=None):
+    """The command line (``argv`` None: ``sys.argv``); returns the exit status.  ``mpsjax run``
+    typed on the command line leaves with ``os._exit`` once its outputs are closed: the
+    interpreter's teardown (freeing the jax runtime, every module and array) took 0.4-1 s
+    (docs/performance.md) and writes nothing.  So does any command that a signal stopped
+    during a compile, which XLA cannot cancel (the interpreter must not finalise under it)."""
     with warnings.catch_warnings():
         warnings.showwarning = _show_warning
         code = _main(argv)
-    if compiling():       # a signal came during a compile, which XLA cannot cancel: leave now
+    if compiling() or (argv is None and sys.argv[1:2] == ["run"]):
+        logging.shutdown()
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(code)

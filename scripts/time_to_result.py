@@ -40,6 +40,15 @@ def listen(e, **kw):
     if e == "/jax/compilation_cache/compile_requests_use_cache": ev["requests"] += 1
     if e == "/jax/compilation_cache/cache_hits": ev["hits"] += 1
 monitoring.register_event_listener(listen)
+chunk = {"traces": 0, "trace": 0.0, "lower": 0.0, "compile": 0.0}
+STAGE = {"/jax/core/compile/jaxpr_trace_duration": "trace",
+         "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower",
+         "/jax/core/compile/backend_compile_duration": "compile"}
+def duration(e, secs, fun_name="", **kw):   # the jitted chunk's stages (jax.monitoring)
+    if e in STAGE and fun_name in ("chunk", "jit_chunk"):
+        chunk[STAGE[e]] += secs
+        chunk["traces"] += e.endswith("jaxpr_trace_duration")
+monitoring.register_event_duration_secs_listener(duration)
 t = {}
 import mpsjax
 t["import"] = time.perf_counter() - t0
@@ -60,7 +69,8 @@ t["in process"] = time.perf_counter() - t0
 a = float(res.rows["semi_major"][-1]); a_exact = b.scene.exact["semi_major_end"]
 print(json.dumps(dict(times=t, steps=res.steps, n=int(b.state.position.shape[0]),
                       status=res.status, semi_major_error=a / a_exact - 1,
-                      compilations=ev["requests"], new_compilations=ev["requests"] - ev["hits"])))
+                      compilations=ev["requests"], new_compilations=ev["requests"] - ev["hits"],
+                      chunk=chunk)))
 """
 
 
@@ -166,6 +176,10 @@ def main():
     print(f"XLA compile requests per process: cold {facts['cold']['compilations']} "
           f"({facts['cold']['new_compilations']} compiled), warm {f['compilations']} "
           f"({f['new_compilations']} compiled)")
+    for temp in ("cold", "warm"):
+        c = facts[temp]["chunk"]
+        print(f"the jitted chunk, {temp}: traced {c['traces']} time(s); trace {c['trace']:.2f} s, "
+              f"lower to MLIR {c['lower']:.2f} s, XLA compile or cache read {c['compile']:.2f} s")
     print(f"load average (1 min) during the runs: {min(load):.2f}-{max(load):.2f}; "
           f"{args.repeat} repeat(s): median (min-max) [s]")
     print(f"{'':26s} {'cold cache':>22s} {'warm cache':>22s}")
