@@ -73,15 +73,15 @@ def plot_probes(rows, path=None, exact=None, reference=None, title=None):
         ax.set_xlabel("t [s]", fontsize=8)
     if title:
         fig.suptitle(title, fontsize=10)
-    _fixed_margins(fig, nr, nc, bool(title))
+    _fixed_margins(fig, bool(title))
     if path is not None:
         save_figure(fig, path, dpi=90)
     return fig
 
 
-def _fixed_margins(fig, rows, cols, title):
-    """Margins in inches for the panels' small fonts: the layout ``tight_layout`` finds, without
-    measuring every tick label (which took half the plot's time)."""
+def _fixed_margins(fig, title):
+    """Margins and gaps in inches, set by hand for the panels' small fonts (``tight_layout``
+    measured every tick label: half the plot's time)."""
     w, h = fig.get_size_inches()
     fig.subplots_adjust(left=0.6 / w, right=1 - 0.15 / w, bottom=0.45 / h,
                         top=1 - (0.6 if title else 0.3) / h, wspace=0.3, hspace=0.55)

@@ -45,7 +45,7 @@ STAGE = {"/jax/core/compile/jaxpr_trace_duration": "trace",
          "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower",
          "/jax/core/compile/backend_compile_duration": "compile"}
 def duration(e, secs, fun_name="", **kw):   # the jitted chunk's stages (jax.monitoring)
-    if e in STAGE and fun_name in ("chunk", "jit_chunk"):
+    if e in STAGE and fun_name in ("chunk", "jit(chunk)"):
         chunk[STAGE[e]] += secs
         chunk["traces"] += e.endswith("jaxpr_trace_duration")
 monitoring.register_event_duration_secs_listener(duration)
