@@ -1,13 +1,14 @@
 """``mpsjax run CONFIG.yaml --out DIR [--set key=value ...] [--quiet]``, ``mpsjax run --resume DIR``,
 ``mpsjax check CONFIG.yaml``, ``mpsjax scenes``, ``mpsjax calibrate``, ``mpsjax sweep``.
 
-Exit status: 0 completed, 1 diverged or failed, 2 bad config or command line (one-line message,
-no traceback), 143 / 130 stopped by SIGTERM / SIGINT (a checkpoint was written first: resume
-with ``mpsjax run --resume DIR``)."""
+Exit status: 0 completed, 1 diverged or failed, or an output file could not be written, 2 bad
+config or command line (one-line message, no traceback), 143 / 130 stopped by SIGTERM / SIGINT
+(a checkpoint was written first: resume with ``mpsjax run --resume DIR``)."""
 from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 import os
 import sys
 import warnings
@@ -15,6 +16,7 @@ import warnings
 from .api import INTERRUPTED_EXIT, run
 from .config import ConfigError, estimate, load_config
 from .driver import compiling
+from .errors import OutputError
 from .scenes import SCENES
 
 
@@ -62,10 +64,16 @@ def _show_warning(message, category, filename, lineno, file=None, line=None):
 
 
 def main(argv=None):
+    """The command line (``argv`` None: ``sys.argv``); returns the exit status.  ``mpsjax run``
+    typed on the command line leaves with ``os._exit`` once its outputs are closed: the
+    interpreter's teardown (freeing the jax runtime, every module and array) took 0.4-1 s
+    (docs/performance.md) and writes nothing.  So does any command that a signal stopped
+    during a compile, which XLA cannot cancel (the interpreter must not finalise under it)."""
     with warnings.catch_warnings():
         warnings.showwarning = _show_warning
         code = _main(argv)
-    if compiling():       # a signal came during a compile, which XLA cannot cancel: leave now
+    if compiling() or (argv is None and sys.argv[1:2] == ["run"]):
+        logging.shutdown()
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(code)
@@ -112,6 +120,9 @@ def _main(argv):
     except ConfigError as e:
         print(f"mpsjax: error: {e}", file=sys.stderr)
         return 2
+    except OutputError as e:          # a snapshot or plot that could not be written
+        print(f"mpsjax: error: {e}", file=sys.stderr)
+        return 1
     msg = f"{s['status']}: t = {s['t_reached']:.6g} s, {s['steps']} steps, " \
           f"{s['wall_time_s']:.2f} s wall (+{s['compile_time_s']:.2f} s compile)"
     if s["reason"]:
