@@ -58,9 +58,7 @@ def anticlustering(model, params, state, pairs, dt):
     conserved), never reversing an approach, and eq. 17 in the limit dt -> 0.
     """
     l0 = model.spacing
-    uij = op.gather(state.velocity, pairs) - state.velocity[:, None, :]
-    e = pairs.rij / pairs.r[..., None]
-    vn = jnp.sum(uij * e, axis=-1)
+    vn = op.pair_dot(state.velocity, pairs) / pairs.r     # u_ij . r_ij / r, never (N, K, d)
     on = ac_switch(model, pairs, vn)
     vsig = 0.5 * (2.0 * params["sound_speed"] - params["beta"] * vn) * (l0 / pairs.r) ** 4
     g = params["alpha"] * vsig * jnp.abs(model.kernel.dw(pairs.r, model.re_n)) / model.lc_n.n0
@@ -69,13 +67,13 @@ def anticlustering(model, params, state, pairs, dt):
     if model.ac_approach_width > 0:
         g = g * ac_approach(model, params, vn)
     phi = jnp.where(on, -0.5 * jnp.expm1(-2.0 * jnp.where(on, g, 0.0) * dt), 0.0)
-    return normal_exchange(phi, vn, e) / dt
+    return normal_exchange(phi, vn, pairs) / dt
 
 
-def normal_exchange(phi, vn, e):
-    """sum_j phi_ij v_n,ij e_ij: the velocity change of i when each pair's normal relative
+def normal_exchange(phi, vn, pairs):
+    """sum_j phi_ij v_n,ij r_ij/r_ij: the velocity change of i when each pair's normal relative
     velocity v_n is reduced by phi v_n on either side (equal and opposite: momentum conserved)."""
-    return jnp.sum((phi * vn)[..., None] * e, axis=1)
+    return op.pair_sum(phi * vn / pairs.r, pairs)
 
 
 def collision(model, params, state, pairs, surface, correction, dt):
@@ -91,12 +89,11 @@ def collision(model, params, state, pairs, surface, correction, dt):
     fluid = state.active & (state.kind == FLUID)
     x, u, n = state.position, state.velocity, state.position.shape[0]
     at = op.pairs(x, jnp.where(pairs.valid, pairs.j, n), state.active, model.far, model.period)
-    e = at.rij / at.r[..., None]
-    vn = jnp.sum((op.gather(u, at) - u[:, None, :]) * e, axis=-1)
+    vn = op.pair_dot(u, at) / at.r
     on = at.valid & (vn < 0) & (at.r < model.collision_ratio * model.spacing)
     share = jnp.where(state.kind[at.j] == FLUID, 0.5, 1.0)
     phi = jnp.where(on, (1.0 + model.collision_restitution) * share, 0.0)
-    du = jnp.where(fluid[:, None], normal_exchange(phi, vn, e), 0.0)
+    du = jnp.where(fluid[:, None], normal_exchange(phi, vn, at), 0.0)
     return x + dt * du, u + du
 
 

@@ -23,9 +23,19 @@ from .surface import smoothstep
 @dataclasses.dataclass(frozen=True)
 class Pairs:
     j: jax.Array      # (N, K) neighbour index (padding N)
-    rij: jax.Array    # (N, K, d) r_j - r_i
+    dx: tuple         # d arrays (N, K): the components of r_ij = r_j - r_i (0 where invalid)
     r: jax.Array      # (N, K) |r_ij| (large where invalid, so every kernel is 0 there)
     valid: jax.Array  # (N, K) bool
+
+    @property
+    def dim(self) -> int:
+        return len(self.dx)
+
+    @property
+    def rij(self):
+        """(N, K, d) r_ij, stacked on use (the operators here work on the components ``dx``:
+        an (N, K, d) array is the step's largest temporary in 3D)."""
+        return jnp.stack(self.dx, axis=-1)
 
 
 def take(values, idx):
@@ -57,8 +67,8 @@ def pairs(position, idx, active, far, period=()) -> Pairs:
     # sqrt of a tiny floor: finite value and derivative for coincident particles
     r = jnp.sqrt(jnp.maximum(r2, jnp.finfo(position.dtype).tiny))
     r = jnp.where(valid, r, far)
-    rij = jnp.stack([jnp.where(valid, c, 0.0) for c in comp], axis=-1)
-    return Pairs(j=jj, rij=rij, r=r, valid=valid)
+    dx = tuple(jnp.where(valid, c, 0.0) for c in comp)
+    return Pairs(j=jj, dx=dx, r=r, valid=valid)
 
 
 def compact(position, idx, active, radius, capacity, far, period=()):
@@ -79,7 +89,7 @@ def compact(position, idx, active, radius, capacity, far, period=()):
     r = jnp.sqrt(jnp.maximum(r2, jnp.finfo(position.dtype).tiny))
     keep = valid & active[jj] & active[:, None] & (r < radius)
     rank = jnp.cumsum(keep, axis=1, dtype=jnp.int32) - 1
-    counts = jnp.sum(keep, axis=1)  # not rank[:, -1]: that makes XLA fuse the scan twice
+    counts = jnp.sum(keep, axis=1, dtype=jnp.int32)  # not rank[:, -1]: XLA fuses the scan twice
     lin = jnp.where(keep & (rank < capacity),   # int32: N capacity < 2^31
                     jnp.arange(n, dtype=jnp.int32)[:, None] * capacity + rank, n * capacity)
     tight = jnp.full((n * capacity,), n, jnp.int32).at[lin.reshape(-1)].set(
@@ -91,6 +101,16 @@ def compact(position, idx, active, radius, capacity, far, period=()):
 def gather(values, p: Pairs):
     """values[j] for every pair slot (values has leading particle axis)."""
     return take(values, p.j)
+
+
+def pair_sum(coef, p: Pairs):
+    """sum_j coef_ij r_ij (N, d), one (N, K) product per component: never (N, K, d)."""
+    return jnp.stack([jnp.sum(coef * c, axis=1) for c in p.dx], axis=-1)
+
+
+def pair_dot(v, p: Pairs):
+    """r_ij . (v_j - v_i) (N, K) for a vector field v (N, d), one component at a time."""
+    return sum(c * (v[:, a][p.j] - v[:, a][:, None]) for a, c in enumerate(p.dx))
 
 
 def number_density(p: Pairs, kernel: Kernel, re, mask=None):
@@ -151,7 +171,7 @@ def gradient(phi, p: Pairs, kernel: Kernel, re, n0, mask, reference="self", corr
                       ``correction_matrix``; rows where C_i is unusable (C_i = 0) fall back to eq. 4.
     ``mask`` (N, K) selects the neighbours that carry a pressure (fluid and wall particles).
     """
-    d = p.rij.shape[-1]
+    d = p.dim
     w = jnp.where(mask, kernel.w(p.r, re), 0.0)
     phij = gather(phi, p)
     if reference == "min":
@@ -161,7 +181,7 @@ def gradient(phi, p: Pairs, kernel: Kernel, re, n0, mask, reference="self", corr
         ref = phi
     else:
         raise ValueError(f"unknown gradient reference {reference!r}")
-    s = jnp.sum(((phij - ref[:, None]) * w / p.r**2)[..., None] * p.rij, axis=1)  # (N, d)
+    s = pair_sum((phij - ref[:, None]) * w / p.r**2, p)  # (N, d)
     standard = (d / n0) * s
     if correction is None:
         return standard
@@ -177,11 +197,11 @@ def correction_matrix(p: Pairs, kernel: Kernel, re, mask, det_min, width=0.0, n0
     ill-conditioned (free surface, isolated particles): C_i = 0 there, meaning "use eq. 4".
     ``width`` > 0 blends the two instead of switching: C_i = chi C_i + (1 - chi) (d/n0) I, chi the
     smoothstep of (det - det_min)/(width det_min) + 1/2, so the gradient is continuous in r."""
-    d = p.rij.shape[-1]
+    d = p.dim
     w = jnp.where(mask, kernel.w(p.r, re), 0.0)
     wr = w / p.r**2
     # M_ab = sum_k w r_a r_b / r^2, one (N, K) product per entry: never (N, K, d, d)
-    comp = [p.rij[..., a] for a in range(d)]
+    comp = p.dx
     m_ab = {(a, b): jnp.sum(wr * comp[a] * comp[b], axis=1) for a in range(d) for b in range(a, d)}
     m = jnp.stack([jnp.stack([m_ab[min(a, b), max(a, b)] for b in range(d)], -1)
                    for a in range(d)], -2)
@@ -226,7 +246,7 @@ def laplacian_coefficients(form, p: Pairs, kernel: Kernel, re, lc: LatticeConsta
     'hl':     eqs. 10/13 in d dimensions, a = (w'' + (d - 3) w'/r) / n0_hl   (PPE, MPS-HL);
               d = 2 gives eq. 10, d = 3 eq. 13 (docs/method_notes.md: derivation, normalisation).
     """
-    d = p.rij.shape[-1]
+    d = p.dim
     if form == "lambda":
         a = 2.0 * d * kernel.w(p.r, re) / (lc.n0 * lc.lam)
     elif form == "il":
@@ -240,19 +260,19 @@ def laplacian_coefficients(form, p: Pairs, kernel: Kernel, re, lc: LatticeConsta
 
 def laplacian(phi, a, p: Pairs):
     """sum_j a_ij (phi_j - phi_i) for scalar (N,) or vector (N, d) fields."""
-    phij = gather(phi, p)
     if phi.ndim == 1:
-        return jnp.sum(a * (phij - phi[:, None]), axis=1)
-    return jnp.sum(a[..., None] * (phij - phi[:, None, :]), axis=1)
+        return jnp.sum(a * (phi[p.j] - phi[:, None]), axis=1)
+    # one component at a time: never (N, K, d)
+    return jnp.stack([jnp.sum(a * (phi[:, b][p.j] - phi[:, b][:, None]), axis=1)
+                      for b in range(phi.shape[1])], axis=-1)
 
 
 def dn_dt(velocity, p: Pairs, kernel: Kernel, re, mask=None):
     """Dn/Dt_i = sum_j (dw/dr)(r_ij . u_ij)/r_ij (eq. 9 in 2D, eq. 14 in 3D): > 0 when compressing."""
-    uij = gather(velocity, p) - velocity[:, None, :]
     dw = kernel.dw(p.r, re)
     if mask is not None:
         dw = jnp.where(mask, dw, 0.0)
-    return jnp.sum(dw * jnp.sum(p.rij * uij, axis=-1) / p.r, axis=1)
+    return jnp.sum(dw * pair_dot(velocity, p) / p.r, axis=1)
 
 
 def free_surface(n, n0, beta):

@@ -32,9 +32,19 @@ class StepInfo:
     overflow: jax.Array       # the compacted neighbour lists ran out of slots
 
 
-def _source(model, state, p0, p1, u_star, n_star, dt):
-    """The PPE source S of the scheme (eq. 7, 9/14 or 11), plus the mixed-source term
-    gamma (n* - n0)/(n0 dt) of Tanaka & Masunaga (2010) where pressure.density_relaxation > 0."""
+def _terms_at_rn(model, state, p0):
+    """(n^k, (Dn/Dt)^k) at r^n for the ECS source (eq. 11), else None: evaluated before the
+    pairs at r* are built, so that the pairs at r^n are not alive beside them."""
+    if model.scheme.source != "ecs":
+        return None
+    return (op.number_density(p0, model.kernel, model.re_n),
+            op.dn_dt(state.velocity, p0, model.kernel, model.re_n))
+
+
+def _source(model, state, rn_terms, p1, u_star, n_star, dt):
+    """The PPE source S of the scheme (eq. 7, 9/14 or 11; ``rn_terms`` from ``_terms_at_rn``),
+    plus the mixed-source term gamma (n* - n0)/(n0 dt) of Tanaka & Masunaga (2010) where
+    pressure.density_relaxation > 0."""
     kernel, lc_n, source = model.kernel, model.lc_n, model.scheme.source
     if source == "standard":
         src = pressure.source_standard(n_star, lc_n.n0, dt)
@@ -43,8 +53,7 @@ def _source(model, state, p0, p1, u_star, n_star, dt):
         if source == "hs":
             src = pressure.source_hs(dndt_star, lc_n.n0_div)
         else:
-            n_k = op.number_density(p0, kernel, model.re_n)
-            dndt_k = op.dn_dt(state.velocity, p0, kernel, model.re_n)
+            n_k, dndt_k = rn_terms
             src = pressure.source_ecs(dndt_star, dndt_k, n_k, state.n_init, lc_n.n0,
                                       lc_n.n0_div, model.ecs_gamma, dt, model.switch_width)
     if model.density_relaxation > 0:
@@ -112,6 +121,7 @@ def make_step(model: Model):
             acc = sum(f(model, params, state, p0, dt) for f in effect_fns)
             u_star = jnp.where(fluid[:, None], u + dt * acc, u)
         x_star = jnp.where(fluid[:, None], x + dt * u_star, x)
+        rn_terms = _terms_at_rn(model, state, p0)
 
         # 2. pressure Poisson equation at r*, free surface by mpsjax.surface
         p1, over1 = op.compact(x_star, idx, state.active, model.r_search, cap, model.far,
@@ -122,7 +132,7 @@ def make_step(model: Model):
         surface = (margin > 0) & carries_p
         s_ind = jnp.where(carries_p, fs.indicator(margin, model.surface_width), 0.0)
         unknown = carries_p if model.surface_width > 0 else carries_p & ~surface
-        src = _source(model, state, p0, p1, u_star, n_star, dt)
+        src = _source(model, state, rn_terms, p1, u_star, n_star, dt)
         rhs = jnp.where(unknown, rho / dt * src, 0.0)
         p, info = _solve(model, params, state, p1, pm, x_star, rhs, surface, margin, s_ind,
                          unknown)
