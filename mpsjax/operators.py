@@ -59,7 +59,8 @@ def pairs(position, idx, active, far, period=()) -> Pairs:
     ``period`` (per axis L or 0): r_ij is the minimum image along the periodic axes."""
     n = position.shape[0]
     valid = idx < n
-    jj = jnp.where(valid, idx, 0)
+    # unsigned: indexing with it skips jnp's negative-index wrap, an extra (N, K) int array
+    jj = jnp.where(valid, idx, 0).astype(jnp.uint32)
     valid = valid & active[jj] & active[:, None]
     # one component at a time, stacked once: (N, K, d) is materialised only as the result
     comp = _components(position, jj, period)
