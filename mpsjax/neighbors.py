@@ -174,12 +174,13 @@ def _dist2(x, j, xi, period=()):
 BLOCK_ENTRIES = 1 << 21
 
 
-def map_blocks(fn, query, per_query, entries=BLOCK_ENTRIES):
+def map_blocks(fn, query, per_query, entries=None):
     """``fn(q, real_q)`` over blocks of the query indices ``query`` (M,), concatenated along the
     first axis: the (block, 3^d, B) candidate temporaries of one block at a time, never
-    (M, 3^d, B); a block holds about ``entries`` = block x ``per_query`` entries.  ``real_q``
-    marks the padding of the last block (q = 0 there)."""
+    (M, 3^d, B); a block holds about ``entries`` (default ``BLOCK_ENTRIES``) = block x
+    ``per_query`` entries.  ``real_q`` marks the padding of the last block (q = 0 there)."""
     m = query.shape[0]
+    entries = BLOCK_ENTRIES if entries is None else entries
     block = int(min(m, max(64, entries // max(per_query, 1))))
     nb = -(-m // block)
     pad = nb * block - m

@@ -140,3 +140,47 @@ def test_number_density_lattice_n0():
         c = np.argmin(np.sum(x**2, 1))
         assert n[c] == pytest.approx(lc.n0, rel=1e-12)
 
+
+
+def test_compact_in_blocks_is_the_one_block_list(rng, monkeypatch):
+    """operators.compact ranks and packs the skin list in blocks (COMPACT_ENTRIES skin entries,
+    neighbors.map_blocks, issue 15): 64-particle blocks with a padded last block give exactly
+    the one-block tight list, and it holds exactly the active pairs within the radius."""
+    x = lattice(15, 2, 0.1) + rng.normal(scale=0.02, size=(225, 2))
+    act = rng.random(225) > 0.1
+    nb = neighbors.allocate(x, act, 0.21, 0.05)
+    args = (jnp.asarray(x), nb.idx, jnp.asarray(act), 0.21, 20, 100.0)
+    one, over1 = jax.jit(op.compact, static_argnums=(3, 4, 5))(*args)
+    monkeypatch.setattr(op, "COMPACT_ENTRIES", 1)      # -> 64-particle blocks: 4, the last padded
+    blocks, over4 = jax.jit(op.compact, static_argnums=(3, 4, 5))(*args)
+    assert not bool(over1) and not bool(over4)
+    np.testing.assert_array_equal(np.asarray(blocks.j), np.asarray(one.j))
+    np.testing.assert_array_equal(np.asarray(blocks.valid), np.asarray(one.valid))
+    d = np.linalg.norm(x[:, None] - x[None], axis=-1)
+    want = (d < 0.21) & act[:, None] & act[None] & ~np.eye(len(x), dtype=bool)
+    got = np.zeros_like(want)
+    rows = np.repeat(np.arange(len(x)), 20).reshape(len(x), 20)
+    v = np.asarray(one.valid)
+    got[rows[v], np.asarray(one.j)[v]] = True
+    np.testing.assert_array_equal(got, want)
+    # a capacity below the largest count is reported
+    assert bool(jax.jit(op.compact, static_argnums=(3, 4, 5))(*args[:4], 5, 100.0)[1])
+
+
+def test_gc_gradient_never_holds_an_n_k_d_array():
+    """The GC matrix (eq. 15) and the corrected gradient (eq. 12) work on the components of r_ij
+    one at a time (issue 15): the compiled program's temporaries stay below one (N, K, d)
+    float64 array plus the per-particle matrices and sums (before: 2.4 of them, an (N, K, d)
+    product per moment and per gradient)."""
+    x = lattice(9, 3, 1.0)
+    p = _pairs(x, 2.1)
+    n, k = p.j.shape
+    kern = kernels.BSPLINE
+
+    def f(phi, p):
+        c = op.correction_matrix(p, kern, 2.1, p.valid, det_min=0.3)
+        return op.gradient(phi, p, kern, 2.1, 30.0, p.valid, "self", c)
+
+    temp = jax.jit(f).lower(jnp.asarray(x[:, 0]), p).compile().memory_analysis().temp_size_in_bytes
+    bound = (n * k * 3 + n * (3 * 3 + 3)) * 8
+    assert temp < bound, (temp, bound)
