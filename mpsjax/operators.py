@@ -46,11 +46,13 @@ def take(values, idx):
     return jnp.stack([values[:, a][idx] for a in range(values.shape[1])], axis=-1)
 
 
-def _components(position, jj, period=()):
-    """The components of r_ij = x_j - x_i on the slots ``jj``, gathered one at a time, each the
-    minimum image along a periodic axis (``neighbors.minimum_image``)."""
+def _components(position, jj, period=(), rows=None):
+    """The components of r_ij = x_j - x_i on the slots ``jj`` of the particles ``rows`` (all if
+    None), gathered one at a time, each the minimum image along a periodic axis
+    (``neighbors.minimum_image``)."""
     per = tuple(period) + (0.0,) * (position.shape[1] - len(period))
-    return [minimum_image(position[:, a][jj] - position[:, a][:, None], per[a])
+    own = position if rows is None else position[rows]
+    return [minimum_image(position[:, a][jj] - own[:, a][:, None], per[a])
             for a in range(position.shape[1])]
 
 
@@ -83,10 +85,8 @@ def _tight_rows(position, idx, active, radius, capacity, period, q, real_q):
     rows = idx[q]
     valid = (rows < n) & real_q[:, None]
     jj = jnp.where(valid, rows, 0)
-    per = tuple(period) + (0.0,) * (position.shape[1] - len(period))
     # |r_ij| from scalar gathers, the same rounding as ``pairs``, never (block, K, d)
-    r2 = sum(minimum_image(position[:, a][jj] - position[q, a][:, None], per[a]) ** 2
-             for a in range(position.shape[1]))
+    r2 = sum(c * c for c in _components(position, jj, period, q))
     r = jnp.sqrt(jnp.maximum(r2, jnp.finfo(position.dtype).tiny))
     keep = valid & active[jj] & active[q][:, None] & (r < radius)
     rank = jnp.cumsum(keep, axis=1, dtype=jnp.int32) - 1
