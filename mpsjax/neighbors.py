@@ -174,14 +174,12 @@ def _dist2(x, j, xi, period=()):
 BLOCK_ENTRIES = 1 << 21
 
 
-def map_blocks(fn, query, per_query, entries=None):
+def _map_blocks(fn, query, per_query):
     """``fn(q, real_q)`` over blocks of the query indices ``query`` (M,), concatenated along the
     first axis: the (block, 3^d, B) candidate temporaries of one block at a time, never
-    (M, 3^d, B); a block holds about ``entries`` (default ``BLOCK_ENTRIES``) = block x
-    ``per_query`` entries.  ``real_q`` marks the padding of the last block (q = 0 there)."""
+    (M, 3^d, B).  ``real_q`` marks the padding of the last block (q = 0 there)."""
     m = query.shape[0]
-    entries = BLOCK_ENTRIES if entries is None else entries
-    block = int(min(m, max(64, entries // max(per_query, 1))))
+    block = int(min(m, max(64, BLOCK_ENTRIES // max(per_query, 1))))
     nb = -(-m // block)
     pad = nb * block - m
     q = jnp.concatenate([query, jnp.zeros(pad, query.dtype)]).reshape(nb, block)
@@ -215,7 +213,7 @@ def _counts(position, active, cutoff, r_search, bucket_capacity, table_size, per
                       < r_search * r_search)
         return jnp.sum(ok, axis=(1, 2)), jnp.sum(tight, axis=(1, 2))
 
-    c, t = map_blocks(fn, jnp.arange(n), 3 ** d * bucket_capacity)
+    c, t = _map_blocks(fn, jnp.arange(n), 3 ** d * bucket_capacity)
     return jnp.max(c), jnp.max(t), jnp.max(grid[3])
 
 
@@ -228,7 +226,7 @@ def _hash_jit(position, cutoff, table, period):
 
 
 def _build_hash(position, active, cutoff, capacity, bucket_capacity, table_size, period=()):
-    """Cell-list build over a hashed infinite grid, block by block (``map_blocks``); returns
+    """Cell-list build over a hashed infinite grid, block by block (``_map_blocks``); returns
     (idx, max_count, max_bucket)."""
     n, d = position.shape
     grid = _grid(position, active, cutoff, table_size, period)
@@ -247,7 +245,7 @@ def _build_hash(position, active, cutoff, capacity, bucket_capacity, table_size,
             unique_indices=True).reshape(m, capacity)
         return idx, jnp.sum(ok, axis=1)
 
-    idx, counts = map_blocks(fn, jnp.arange(n), 3 ** d * bucket_capacity)
+    idx, counts = _map_blocks(fn, jnp.arange(n), 3 ** d * bucket_capacity)
     return idx, jnp.max(counts).astype(jnp.int32), jnp.max(grid[3]).astype(jnp.int32)
 
 
@@ -410,7 +408,7 @@ def _check(nbrs: NeighborList, position, active, velocity=None, dt=0.0):
             r_move = r_s + 0.25 * dt * jnp.sqrt(_dist2(u, j, u[q].reshape(sh)))
             return close | (_dist2(x_hat, j, x_hat[q].reshape(sh), per) < r_move * r_move)
 
-        def fn(q, real_q):   # one block of movers (map_blocks): none missing from its row
+        def fn(q, real_q):   # one block of movers (_map_blocks): none missing from its row
             m = q.shape[0]
             cand, real = _near(grid, active, q, nbrs.bucket_capacity, nbrs.table_size, ncell)
             rows = nbrs.idx[q]
@@ -419,7 +417,7 @@ def _check(nbrs: NeighborList, position, active, velocity=None, dt=0.0):
             listed = jnp.sum((rows < n) & active[j] & near(q, j, (m, 1, d)), axis=1)
             return ~real_q | (found <= listed)
 
-        fine = map_blocks(fn, q, 3 ** d * nbrs.bucket_capacity)
+        fine = _map_blocks(fn, q, 3 ** d * nbrs.bucket_capacity)
         real_q = jnp.arange(m_cap) < best_count
         complete = jnp.max(grid[3]) <= nbrs.bucket_capacity
         return complete & jnp.all(jnp.where(real_q, fine, True))

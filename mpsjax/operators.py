@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .kernels import Kernel
-from .neighbors import map_blocks, minimum_image
+from .neighbors import minimum_image
 from .surface import smoothstep
 
 
@@ -46,13 +46,11 @@ def take(values, idx):
     return jnp.stack([values[:, a][idx] for a in range(values.shape[1])], axis=-1)
 
 
-def _components(position, jj, period=(), rows=None):
-    """The components of r_ij = x_j - x_i on the slots ``jj`` of the particles ``rows`` (all if
-    None), gathered one at a time, each the minimum image along a periodic axis
-    (``neighbors.minimum_image``)."""
+def _components(position, jj, period=()):
+    """The components of r_ij = x_j - x_i on the slots ``jj``, gathered one at a time, each the
+    minimum image along a periodic axis (``neighbors.minimum_image``)."""
     per = tuple(period) + (0.0,) * (position.shape[1] - len(period))
-    own = position if rows is None else position[rows]
-    return [minimum_image(position[:, a][jj] - own[:, a][:, None], per[a])
+    return [minimum_image(position[:, a][jj] - position[:, a][:, None], per[a])
             for a in range(position.shape[1])]
 
 
@@ -74,46 +72,30 @@ def pairs(position, idx, active, far, period=()) -> Pairs:
     return Pairs(j=jj, dx=dx, r=r, valid=valid)
 
 
-# skin-list entries (particles x slots) one block of ``compact`` ranks at once: its temporaries
-# (distances, masks, ranks, scatter indices, ~40 bytes per entry) stay ~10 MB whatever N is
-COMPACT_ENTRIES = 1 << 18
-
-
-def _tight_rows(position, idx, active, radius, capacity, period, q, real_q):
-    """The compacted rows of the particles ``q`` (one block of ``compact``) and their counts."""
-    n = position.shape[0]
-    rows = idx[q]
-    valid = (rows < n) & real_q[:, None]
-    jj = jnp.where(valid, rows, 0)
-    # |r_ij| from scalar gathers, the same rounding as ``pairs``, never (block, K, d)
-    r2 = sum(c * c for c in _components(position, jj, period, q))
-    r = jnp.sqrt(jnp.maximum(r2, jnp.finfo(position.dtype).tiny))
-    keep = valid & active[jj] & active[q][:, None] & (r < radius)
-    rank = jnp.cumsum(keep, axis=1, dtype=jnp.int32) - 1
-    counts = jnp.sum(keep, axis=1, dtype=jnp.int32)  # not rank[:, -1]: XLA fuses the scan twice
-    b = q.shape[0]
-    lin = jnp.where(keep & (rank < capacity),   # int32: block x capacity < 2^31
-                    jnp.arange(b, dtype=jnp.int32)[:, None] * capacity + rank, b * capacity)
-    tight = jnp.full((b * capacity,), n, jnp.int32).at[lin.reshape(-1)].set(
-        jnp.where(keep, rows, n).reshape(-1).astype(jnp.int32), mode="drop",
-        unique_indices=True).reshape(b, capacity)
-    return tight, counts
-
-
 def compact(position, idx, active, radius, capacity, far, period=()):
     """Pairs of the neighbours closer than ``radius``, packed into ``capacity`` slots per particle.
 
     The skin list ``idx`` is built for r_search + skin; the step's operators (above all the CG
-    matvec) run on this tighter list.  Only the indices are packed (a rank and one scatter per
-    row, in blocks of ``COMPACT_ENTRIES`` skin entries: ``neighbors.map_blocks``); the pair
-    geometry is then gathered afresh on the tight list (gathering the skin list's geometry
-    instead made XLA recompute it inside every gather: 3x slower on CPU).  Returns
+    matvec) run on this tighter list.  Only the indices are packed (a rank and one scatter);
+    the pair geometry is then gathered afresh on the tight list (gathering the skin list's
+    geometry instead made XLA recompute it inside every gather: 3x slower on CPU).  Returns
     (pairs, overflow): overflow is True if some particle has more than ``capacity`` such
     neighbours (the step must then be discarded)."""
     n = position.shape[0]
-    tight, counts = map_blocks(
-        lambda q, real_q: _tight_rows(position, idx, active, radius, capacity, period, q, real_q),
-        jnp.arange(n), idx.shape[1], COMPACT_ENTRIES)
+    valid = idx < n
+    jj = jnp.where(valid, idx, 0)
+    # |r_ij| on the skin list from scalar gathers, the same rounding as ``pairs`` but never the
+    # (N, K, d) pair vectors (the step's largest temporary in 3D)
+    r2 = sum(c * c for c in _components(position, jj, period))
+    r = jnp.sqrt(jnp.maximum(r2, jnp.finfo(position.dtype).tiny))
+    keep = valid & active[jj] & active[:, None] & (r < radius)
+    rank = jnp.cumsum(keep, axis=1, dtype=jnp.int32) - 1
+    counts = jnp.sum(keep, axis=1, dtype=jnp.int32)  # not rank[:, -1]: XLA fuses the scan twice
+    lin = jnp.where(keep & (rank < capacity),   # int32: N capacity < 2^31
+                    jnp.arange(n, dtype=jnp.int32)[:, None] * capacity + rank, n * capacity)
+    tight = jnp.full((n * capacity,), n, jnp.int32).at[lin.reshape(-1)].set(
+        jnp.where(keep, idx, n).reshape(-1).astype(jnp.int32), mode="drop",
+        unique_indices=True).reshape(n, capacity)
     return pairs(position, tight, active, far, period), jnp.max(counts) > capacity
 
 
@@ -279,11 +261,10 @@ def laplacian_coefficients(form, p: Pairs, kernel: Kernel, re, lc: LatticeConsta
 
 def laplacian(phi, a, p: Pairs):
     """sum_j a_ij (phi_j - phi_i) for scalar (N,) or vector (N, d) fields."""
+    phij = gather(phi, p)
     if phi.ndim == 1:
-        return jnp.sum(a * (phi[p.j] - phi[:, None]), axis=1)
-    # one component at a time: never (N, K, d)
-    return jnp.stack([jnp.sum(a * (phi[:, b][p.j] - phi[:, b][:, None]), axis=1)
-                      for b in range(phi.shape[1])], axis=-1)
+        return jnp.sum(a * (phij - phi[:, None]), axis=1)
+    return jnp.sum(a[..., None] * (phij - phi[:, None, :]), axis=1)
 
 
 def dn_dt(velocity, p: Pairs, kernel: Kernel, re, mask=None):

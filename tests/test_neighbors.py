@@ -247,7 +247,7 @@ def idx_mask(idx, n):
 
 
 def test_blocked_build_is_exact_and_its_temporaries_do_not_grow_with_n(rng, monkeypatch):
-    """The cell-list build evaluates its candidates block by block (neighbors.map_blocks): with
+    """The cell-list build evaluates its candidates block by block (neighbors._map_blocks): with
     blocks of 64 particles (and a padded last block) the list is still exactly the brute-force
     one, and the XLA temporaries of a build at 8x the particles grow far less than 8x (they were
     (N, 3^d, B) candidate buffers: ~25 kB per particle in swirl3d, issue 15)."""

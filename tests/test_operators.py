@@ -142,31 +142,6 @@ def test_number_density_lattice_n0():
 
 
 
-def test_compact_in_blocks_is_the_one_block_list(rng, monkeypatch):
-    """operators.compact ranks and packs the skin list in blocks (COMPACT_ENTRIES skin entries,
-    neighbors.map_blocks, issue 15): 64-particle blocks with a padded last block give exactly
-    the one-block tight list, and it holds exactly the active pairs within the radius."""
-    x = lattice(15, 2, 0.1) + rng.normal(scale=0.02, size=(225, 2))
-    act = rng.random(225) > 0.1
-    nb = neighbors.allocate(x, act, 0.21, 0.05)
-    args = (jnp.asarray(x), nb.idx, jnp.asarray(act), 0.21, 20, 100.0)
-    one, over1 = jax.jit(op.compact, static_argnums=(3, 4, 5))(*args)
-    monkeypatch.setattr(op, "COMPACT_ENTRIES", 1)      # -> 64-particle blocks: 4, the last padded
-    blocks, over4 = jax.jit(op.compact, static_argnums=(3, 4, 5))(*args)
-    assert not bool(over1) and not bool(over4)
-    np.testing.assert_array_equal(np.asarray(blocks.j), np.asarray(one.j))
-    np.testing.assert_array_equal(np.asarray(blocks.valid), np.asarray(one.valid))
-    d = np.linalg.norm(x[:, None] - x[None], axis=-1)
-    want = (d < 0.21) & act[:, None] & act[None] & ~np.eye(len(x), dtype=bool)
-    got = np.zeros_like(want)
-    rows = np.repeat(np.arange(len(x)), 20).reshape(len(x), 20)
-    v = np.asarray(one.valid)
-    got[rows[v], np.asarray(one.j)[v]] = True
-    np.testing.assert_array_equal(got, want)
-    # a capacity below the largest count is reported
-    assert bool(jax.jit(op.compact, static_argnums=(3, 4, 5))(*args[:4], 5, 100.0)[1])
-
-
 def test_gc_gradient_never_holds_an_n_k_d_array():
     """The GC matrix (eq. 15) and the corrected gradient (eq. 12) work on the components of r_ij
     one at a time (issue 15): the compiled program's temporaries stay below one (N, K, d)
