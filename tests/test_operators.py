@@ -140,3 +140,22 @@ def test_number_density_lattice_n0():
         c = np.argmin(np.sum(x**2, 1))
         assert n[c] == pytest.approx(lc.n0, rel=1e-12)
 
+
+
+def test_gc_gradient_never_holds_an_n_k_d_array():
+    """The GC matrix (eq. 15) and the corrected gradient (eq. 12) work on the components of r_ij
+    one at a time (issue 15): the compiled program's temporaries stay below one (N, K, d)
+    float64 array plus the per-particle matrices and sums (before: 2.4 of them, an (N, K, d)
+    product per moment and per gradient)."""
+    x = lattice(9, 3, 1.0)
+    p = _pairs(x, 2.1)
+    n, k = p.j.shape
+    kern = kernels.BSPLINE
+
+    def f(phi, p):
+        c = op.correction_matrix(p, kern, 2.1, p.valid, det_min=0.3)
+        return op.gradient(phi, p, kern, 2.1, 30.0, p.valid, "self", c)
+
+    temp = jax.jit(f).lower(jnp.asarray(x[:, 0]), p).compile().memory_analysis().temp_size_in_bytes
+    bound = (n * k * 3 + n * (3 * 3 + 3)) * 8
+    assert temp < bound, (temp, bound)
