@@ -10,7 +10,8 @@ process" is the command a user types, ``python -m mpsjax.cli run CONFIG --out DI
 
     python scripts/time_to_result.py [--config configs/elliptical_drop2d.yaml] [--repeat 2]
         [--set KEY=VALUE ...] [--no-pysph] [--pysph-cmd "pysph run elliptical_drop ..."]
-        [--baseline /work/main]   # the same command from another checkout, alternated
+        [--baseline /work/main]   # the same command from another checkout, cold and warm,
+                                  # right after ours in every repeat
 """
 from __future__ import annotations
 
@@ -39,6 +40,15 @@ def listen(e, **kw):
     if e == "/jax/compilation_cache/compile_requests_use_cache": ev["requests"] += 1
     if e == "/jax/compilation_cache/cache_hits": ev["hits"] += 1
 monitoring.register_event_listener(listen)
+chunk = {"traces": 0, "trace": 0.0, "lower": 0.0, "compile": 0.0}
+STAGE = {"/jax/core/compile/jaxpr_trace_duration": "trace",
+         "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower",
+         "/jax/core/compile/backend_compile_duration": "compile"}
+def duration(e, secs, fun_name="", **kw):   # the jitted chunk's stages (jax.monitoring)
+    if e in STAGE and fun_name in ("chunk", "jit(chunk)"):
+        chunk[STAGE[e]] += secs
+        chunk["traces"] += e.endswith("jaxpr_trace_duration")
+monitoring.register_event_duration_secs_listener(duration)
 t = {}
 import mpsjax
 t["import"] = time.perf_counter() - t0
@@ -59,7 +69,8 @@ t["in process"] = time.perf_counter() - t0
 a = float(res.rows["semi_major"][-1]); a_exact = b.scene.exact["semi_major_end"]
 print(json.dumps(dict(times=t, steps=res.steps, n=int(b.state.position.shape[0]),
                       status=res.status, semi_major_error=a / a_exact - 1,
-                      compilations=ev["requests"], new_compilations=ev["requests"] - ev["hits"])))
+                      compilations=ev["requests"], new_compilations=ev["requests"] - ev["hits"],
+                      chunk=chunk)))
 """
 
 
@@ -84,13 +95,15 @@ def phases(config, sets, cache):
 
 def whole(config, sets, cache, root=ROOT):
     """Seconds of ``mpsjax run CONFIG --out DIR --quiet`` in a fresh process (``root``: the
-    checkout whose mpsjax runs)."""
+    checkout whose mpsjax runs: run from its root, since ``python -m`` puts the working
+    directory first on sys.path)."""
     with tempfile.TemporaryDirectory() as out_dir:
-        cmd = [sys.executable, "-m", "mpsjax.cli", "run", config, "--out", out_dir, "--quiet"]
+        cmd = [sys.executable, "-m", "mpsjax.cli", "run", str((ROOT / config).resolve()),
+               "--out", out_dir, "--quiet"]
         for s in sets:
             cmd += ["--set", s]
         t = time.perf_counter()
-        out = subprocess.run(cmd, cwd=ROOT, env=_env(cache, root), capture_output=True, text=True)
+        out = subprocess.run(cmd, cwd=root, env=_env(cache, root), capture_output=True, text=True)
         wall = time.perf_counter() - t
     if out.returncode:
         raise SystemExit(f"mpsjax run failed:\n{out.stderr[-3000:]}")
@@ -130,7 +143,7 @@ def main():
                     "another checkout's mpsjax (e.g. the main branch), alternated with ours")
     args = ap.parse_args()
     rows = {"cold": [], "warm": []}
-    runs = {"cold": [], "warm": [], "pysph": [], "baseline": []}
+    runs = {"cold": [], "warm": [], "pysph": [], "baseline cold": [], "baseline warm": []}
     facts = {}
     load = [os.getloadavg()[0]]
     for _ in range(args.repeat):
@@ -147,9 +160,12 @@ def main():
                     load.append(os.getloadavg()[0])
             finally:
                 shutil.rmtree(cache, ignore_errors=True)
-        if args.baseline:
+        if args.baseline:       # its cold and warm whole process, right after ours
             with tempfile.TemporaryDirectory() as cache:
-                runs["baseline"].append(whole(args.config, args.set, cache, Path(args.baseline)))
+                for temp in ("cold", "warm"):
+                    runs["baseline " + temp].append(whole(args.config, args.set, cache,
+                                                          Path(args.baseline)))
+                    load.append(os.getloadavg()[0])
         if not args.no_pysph:
             w = pysph(args.pysph_cmd)
             if w is not None:
@@ -160,6 +176,10 @@ def main():
     print(f"XLA compile requests per process: cold {facts['cold']['compilations']} "
           f"({facts['cold']['new_compilations']} compiled), warm {f['compilations']} "
           f"({f['new_compilations']} compiled)")
+    for temp in ("cold", "warm"):
+        c = facts[temp]["chunk"]
+        print(f"the jitted chunk, {temp}: traced {c['traces']} time(s); trace {c['trace']:.2f} s, "
+              f"lower to MLIR {c['lower']:.2f} s, XLA compile or cache read {c['compile']:.2f} s")
     print(f"load average (1 min) during the runs: {min(load):.2f}-{max(load):.2f}; "
           f"{args.repeat} repeat(s): median (min-max) [s]")
     print(f"{'':26s} {'cold cache':>22s} {'warm cache':>22s}")
@@ -167,9 +187,9 @@ def main():
         print(f"{phase:26s} {_fmt([r[phase] for r in rows['cold']]):>22s} "
               f"{_fmt([r[phase] for r in rows['warm']]):>22s}")
     print(f"{'whole process (mpsjax run)':26s} {_fmt(runs['cold']):>22s} {_fmt(runs['warm']):>22s}")
-    if runs["baseline"]:
-        print(f"{'whole process, ' + args.baseline:26s} {_fmt(runs['baseline']):>22s} (its own "
-              "cache if it has one, cold)")
+    if runs["baseline cold"]:
+        print(f"{'whole process, ' + args.baseline:26s} {_fmt(runs['baseline cold']):>22s} "
+              f"{_fmt(runs['baseline warm']):>22s}")
     if runs["pysph"]:
         p = statistics.median(runs["pysph"])
         print(f"PySPH whole process ({args.pysph_cmd}): {_fmt(runs['pysph'])} s; mpsjax / PySPH: "
