@@ -11,7 +11,6 @@ import jax.numpy as jnp
 
 from . import operators as op
 from . import shifting
-from .neighbors import minimum_image
 from .state import FLUID
 from .surface import smoothstep
 
@@ -116,8 +115,7 @@ def _exchange(model, state, i, j, ok):
     """The velocity change of i from each pair (i, j) where ``ok`` at the positions of ``state``
     (r^{n+1}), ``collision``'s formula: d components, each shaped like i."""
     x, u = state.position, state.velocity
-    per = tuple(model.period) + (0.0,) * (model.dim - len(model.period))
-    comp = [minimum_image(x[:, a][j] - x[:, a][i], per[a]) for a in range(model.dim)]
+    comp = op.components(x, j, model.period, i)
     r = jnp.where(ok, jnp.sqrt(jnp.maximum(sum(c * c for c in comp), jnp.finfo(x.dtype).tiny)),
                   model.far)
     e = [jnp.where(ok, c, 0.0) / r for c in comp]

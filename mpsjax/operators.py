@@ -46,11 +46,13 @@ def take(values, idx):
     return jnp.stack([values[:, a][idx] for a in range(values.shape[1])], axis=-1)
 
 
-def _components(position, jj, period=()):
-    """The components of r_ij = x_j - x_i on the slots ``jj``, gathered one at a time, each the
-    minimum image along a periodic axis (``neighbors.minimum_image``)."""
+def components(position, jj, period=(), ii=None):
+    """The components of r_ij = x_j - x_i on the slots ``jj`` (i: the row, or the indices
+    ``ii`` shaped like ``jj``), gathered one at a time, each the minimum image along a periodic
+    axis (``neighbors.minimum_image``)."""
     per = tuple(period) + (0.0,) * (position.shape[1] - len(period))
-    return [minimum_image(position[:, a][jj] - position[:, a][:, None], per[a])
+    return [minimum_image(position[:, a][jj] - (position[:, a][:, None] if ii is None
+                                                 else position[:, a][ii]), per[a])
             for a in range(position.shape[1])]
 
 
@@ -63,7 +65,7 @@ def pairs(position, idx, active, far, period=()) -> Pairs:
     jj = jnp.where(valid, idx, 0).astype(jnp.uint32)
     valid = valid & active[jj] & active[:, None]
     # one component at a time, stacked once: (N, K, d) is materialised only as the result
-    comp = _components(position, jj, period)
+    comp = components(position, jj, period)
     r2 = sum(c * c for c in comp)
     # sqrt of a tiny floor: finite value and derivative for coincident particles
     r = jnp.sqrt(jnp.maximum(r2, jnp.finfo(position.dtype).tiny))
@@ -86,7 +88,7 @@ def compact(position, idx, active, radius, capacity, far, period=()):
     jj = jnp.where(valid, idx, 0)
     # |r_ij| on the skin list from scalar gathers, the same rounding as ``pairs`` but never the
     # (N, K, d) pair vectors (the step's largest temporary in 3D)
-    r2 = sum(c * c for c in _components(position, jj, period))
+    r2 = sum(c * c for c in components(position, jj, period))
     r = jnp.sqrt(jnp.maximum(r2, jnp.finfo(position.dtype).tiny))
     keep = valid & active[jj] & active[:, None] & (r < radius)
     rank = jnp.cumsum(keep, axis=1, dtype=jnp.int32) - 1
